@@ -1,0 +1,65 @@
+"""Systems: the ControlAffineSystem class and the catalog, one file per system."""
+
+from __future__ import annotations
+
+import importlib
+import inspect
+
+from pcbf_verify.errors import InputError
+from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope, box_constraints, soft_max, soft_min
+from pcbf_verify.systems.double_integrator import double_integrator
+from pcbf_verify.systems.inverted_pendulum import inverted_pendulum
+from pcbf_verify.systems.pendulum_lqr import pendulum_lqr
+from pcbf_verify.systems.quadrotor import quadrotor
+
+CATALOG = {
+    "double_integrator": double_integrator,
+    "inverted_pendulum": inverted_pendulum,
+    "pendulum_lqr": pendulum_lqr,
+    "quadrotor": quadrotor,
+}
+
+__all__ = [
+    "CATALOG",
+    "ControlAffineSystem",
+    "InputPolytope",
+    "box_constraints",
+    "get_system",
+    "soft_max",
+    "soft_min",
+]
+
+
+def get_system(reference: str, params: dict | None = None) -> ControlAffineSystem:
+    """Build a system from a catalog name or ``package.module:function`` with keyword parameters."""
+    params = dict(params or {})
+    if not isinstance(reference, str) or not reference:
+        raise InputError("system reference must be a non-empty string")
+    if ":" in reference:
+        module_name, _, func_name = reference.partition(":")
+        if not module_name or not func_name.isidentifier():
+            raise InputError(f"system reference '{reference}' must look like package.module:function")
+        try:
+            module = importlib.import_module(module_name)
+        except Exception as exc:  # an import can fail in any way; the user gets one line
+            raise InputError(f"cannot import module '{module_name}' for system '{reference}': {exc}") from None
+        factory = getattr(module, func_name, None)
+        if factory is None or not callable(factory):
+            raise InputError(f"module '{module_name}' has no function '{func_name}'")
+    elif reference in CATALOG:
+        factory = CATALOG[reference]
+    else:
+        raise InputError(f"unknown system '{reference}'; catalog: {', '.join(CATALOG)}; or use package.module:function")
+    try:
+        inspect.signature(factory).bind(**params)
+    except TypeError as exc:
+        raise InputError(f"bad parameters for system '{reference}': {exc}") from None
+    try:
+        system = factory(**params)
+    except Exception as exc:
+        raise InputError(f"system '{reference}' failed to build: {exc}") from None
+    if not isinstance(system, ControlAffineSystem):
+        raise InputError(f"'{reference}' returned {type(system).__name__}, not a ControlAffineSystem")
+    if system.reference != reference:
+        object.__setattr__(system, "reference", reference)
+    return system
