@@ -163,3 +163,48 @@ class NeuralBarrier(nn.Module):
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Float64 (W, b) per layer, for exports."""
         return [(layer.weight.detach().numpy().copy(), layer.bias.detach().numpy().copy()) for layer in self.mlp.layers]
+
+
+class AnalyticBarrier:
+    """A C^1 barrier written as a CasADi expression of the system's state symbol ``x``.
+
+    It offers the same numpy API as NeuralBarrier (``h``, ``condition``, ``evaluate``),
+    so hand-written barriers are certified by the same checks as learned ones.
+    """
+
+    def __init__(self, system: ControlAffineSystem, expression, alpha: Alpha | None = None, name: str = "analytic"):
+        import casadi as ca
+
+        from pcbf_verify.graph import Program
+
+        if expression.shape != (1, 1):
+            raise ValueError("the barrier expression must be scalar")
+        self.system = system
+        self.alpha = alpha or Alpha()
+        self.name = name
+        self.expression = expression
+        self.grad_expression = ca.densify(ca.gradient(expression, system.x))
+        self.function = ca.Function("h_theta", [system.x], [ca.densify(expression), self.grad_expression])
+        self.program = Program(self.function)
+
+    def _value_and_grad(self, x: np.ndarray):
+        from pcbf_verify.graph import evaluate_numpy
+
+        h, grad = evaluate_numpy(self.program, x)
+        return h[:, 0, 0], grad[:, :, 0]
+
+    def evaluate(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+        ev = self.system.evaluate(x)
+        h_theta, grad = self._value_and_grad(x)
+        lf = np.einsum("ni,ni->n", grad, ev["f"])
+        lg = np.einsum("ni,nim->nm", grad, ev["g"])
+        cv = lf[:, None] + lg @ self.system.inputs.vertices.T + self.alpha(h_theta)[:, None]
+        return {"h_theta": h_theta, "h": ev["h"], "c_v": cv, "c": cv.max(axis=1)}
+
+    def h(self, x: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+        return self._value_and_grad(x)[0]
+
+    def condition(self, x: np.ndarray) -> np.ndarray:
+        return self.evaluate(x)["c"]

@@ -1,0 +1,1 @@
+"""The certifier: CasADi export, falsification, dense grid, interval proof, statistical check, reports."""

@@ -1,0 +1,1 @@
+"""The learner: sampling, losses, the Pareto step and the training loop."""
