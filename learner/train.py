@@ -1,0 +1,250 @@
+"""The training loop: linear-combination initialization, the Pareto phase, a feasibility-first finish.
+
+Deterministic for a seed: numpy and torch generators are seeded from it, torch
+runs single precision-free (float64) on the CPU.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass, field
+from typing import Callable
+
+import numpy as np
+import torch
+
+from learner.losses import feasibility_terms, volume_loss
+from learner.pareto import REGION_CODES, pareto_direction
+from learner.sampling import SafeSetPool, boundary_points
+from pcbf_verify.barrier import Alpha, NeuralBarrier
+from pcbf_verify.systems.base import ControlAffineSystem
+
+METHODS = ("pareto", "linear")
+SAMPLINGS = ("inside", "boundary")
+VOLUME_DOMAINS = ("S", "C")
+
+
+@dataclass
+class TrainConfig:
+    """Training settings; the defaults train the 2-D catalog systems without tuning."""
+
+    method: str = "pareto"
+    sampling: str = "inside"
+    volume_domain: str = "S"  # where L_vol is sampled: all of S (penalizes shrinking C) or C only (the source)
+    iterations: int = 1500
+    init_iterations: int = 300  # linear-combination initialization (the source's first phase)
+    final_iterations: int = 400  # feasibility-first finish: ends on the feasible side
+    samples: int = 4096
+    pool_size: int = 200_000
+    boundary_samples: int = 1024
+    hidden: tuple = (32, 32)
+    activation: str = "tanh"
+    gamma: float = 1.0
+    margin: float = 0.02  # training margin m_train > the certified margin, so the proof has slack
+    band: float = 0.02  # the condition is trained on {h_theta >= -band}
+    lr: float = 3e-3
+    lambda_feas: float = 10.0
+    lambda_vol: float = 1.0
+    beta: float = 1.0
+    eps_lb: float = 0.0
+    eps_ub: float | None = None  # None: L_vol at the end of initialization (adapted, no tuning)
+    final_volume_weight: float = 0.05
+    seed: int = 0
+    log_every: int = 10
+
+    def __post_init__(self):
+        if self.method not in METHODS:
+            raise ValueError(f"method must be one of {METHODS}")
+        if self.sampling not in SAMPLINGS:
+            raise ValueError(f"sampling must be one of {SAMPLINGS}")
+        if self.volume_domain not in VOLUME_DOMAINS:
+            raise ValueError(f"volume_domain must be one of {VOLUME_DOMAINS}")
+        for name in ("iterations", "samples", "pool_size", "boundary_samples"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"{name} must be positive")
+        for name in ("init_iterations", "final_iterations"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"{name} must be >= 0")
+        if not (self.lr > 0 and self.gamma > 0 and self.margin >= 0 and self.band >= 0 and self.beta > 0):
+            raise ValueError("lr, gamma, beta must be > 0 and margin, band >= 0")
+        self.hidden = tuple(int(w) for w in self.hidden)
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["hidden"] = list(self.hidden)
+        return d
+
+
+@dataclass
+class History:
+    """Training curves (plain lists, stored in the model file)."""
+
+    iteration: list = field(default_factory=list)
+    loss_vol: list = field(default_factory=list)
+    loss_feas: list = field(default_factory=list)
+    region: list = field(default_factory=list)  # -1 below, 0 inside, 1 above Omega_beta; 2 linear; 3 feasibility phase
+    lam: list = field(default_factory=list)
+    volume_fraction: list = field(default_factory=list)  # fraction of samples of S inside C
+    violation_fraction: list = field(default_factory=list)  # fraction of samples of C with c < margin
+    seconds: list = field(default_factory=list)
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+def _flat_grad(loss: torch.Tensor, params: list, retain: bool) -> torch.Tensor:
+    grads = torch.autograd.grad(loss, params, retain_graph=retain, allow_unused=True)
+    return torch.cat([(g if g is not None else torch.zeros_like(p)).reshape(-1) for g, p in zip(grads, params)])
+
+
+def _set_grad(params: list, flat: torch.Tensor) -> None:
+    offset = 0
+    for p in params:
+        n = p.numel()
+        p.grad = flat[offset : offset + n].view_as(p).clone()
+        offset += n
+
+
+def seed_everything(seed: int) -> tuple[np.random.Generator, torch.Generator]:
+    torch.manual_seed(seed)
+    return np.random.default_rng(seed), torch.Generator().manual_seed(seed)
+
+
+def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarrier:
+    """A fresh network whose output starts near zero, so C starts near S."""
+    barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(config.gamma))
+    with torch.no_grad():
+        barrier.mlp.layers[-1].weight.mul_(0.1)
+        barrier.mlp.layers[-1].bias.zero_()
+    return barrier
+
+
+class Trainer:
+    """Holds the pool, the hard set and the optimizer; ``run`` trains for a number of steps."""
+
+    def __init__(
+        self,
+        system: ControlAffineSystem,
+        config: TrainConfig,
+        barrier: NeuralBarrier | None = None,
+        hard_set: np.ndarray | None = None,
+    ):
+        self.system = system
+        self.config = config
+        self.rng, self.generator = seed_everything(config.seed)
+        self.barrier = barrier if barrier is not None else make_barrier(system, config)
+        self.pool = SafeSetPool(system, config.pool_size, self.rng)
+        self.params = [p for p in self.barrier.mlp.parameters()]
+        self.optimizer = torch.optim.Adam(self.params, lr=config.lr)
+        self.history = History()
+        self.hard_x = torch.zeros((0, system.n), dtype=torch.float64)
+        self.hard_values: dict = {}
+        if hard_set is not None and len(hard_set):
+            self.add_hard_points(hard_set)
+        self.eps_ub = config.eps_ub
+        self.start = time.perf_counter()
+        self.step_count = 0
+
+    def add_hard_points(self, points: np.ndarray) -> None:
+        """Counterexamples (and their neighbourhoods) that the feasibility loss always sees."""
+        points = np.asarray(points, dtype=float).reshape(-1, self.system.n)
+        points = np.clip(points, self.system.lo, self.system.hi)
+        new = torch.as_tensor(points)
+        self.hard_x = torch.cat([self.hard_x, new])
+        self.hard_values = {k: torch.as_tensor(v) for k, v in self.system.evaluate(self.hard_x.numpy()).items()}
+
+    def _feasibility_batch(self, x_s, v_s):
+        cfg = self.config
+        if cfg.sampling == "boundary":
+            x, v = boundary_points(self.barrier, self.pool, cfg.boundary_samples, self.generator)
+        else:
+            x, v = x_s, v_s
+        if len(self.hard_x):
+            x = torch.cat([x, self.hard_x])
+            v = {k: torch.cat([v[k], self.hard_values[k]]) for k in v}
+        return x, v
+
+    def losses(self):
+        cfg = self.config
+        x_s, v_s = self.pool.subset(cfg.samples, self.generator)
+        with torch.no_grad():
+            h_theta_s = v_s["h"] - self.barrier.delta(x_s)
+        inside = h_theta_s >= 0
+        if cfg.volume_domain == "C" and inside.any():
+            loss_vol = volume_loss(self.barrier, x_s[inside])
+        else:
+            loss_vol = volume_loss(self.barrier, x_s)
+        x_f, v_f = self._feasibility_batch(x_s, v_s)
+        hinge, counted, c = feasibility_terms(self.barrier, x_f, v_f, cfg.margin, cfg.band)
+        loss_feas = hinge.sum() / max(int(counted.sum()), 1)
+        stats = {
+            "volume_fraction": float(inside.double().mean()),
+            "violation_fraction": float(((c.detach() < cfg.margin) & counted).sum() / max(int(counted.sum()), 1)),
+        }
+        return loss_vol, loss_feas, stats
+
+    def step(self, phase: str) -> dict:
+        cfg = self.config
+        loss_vol, loss_feas, stats = self.losses()
+        self.optimizer.zero_grad()
+        lam = float("nan")
+        if phase == "linear":
+            (cfg.lambda_feas * loss_feas + cfg.lambda_vol * loss_vol).backward()
+            region = 2
+        elif phase == "feasibility":
+            (loss_feas + cfg.final_volume_weight * loss_vol).backward()
+            region = 3
+        else:
+            if self.eps_ub is None:
+                self.eps_ub = float(loss_vol)
+            g_v = _flat_grad(loss_vol, self.params, retain=True)
+            g_f = _flat_grad(loss_feas, self.params, retain=False)
+            d, lam, name = pareto_direction(
+                g_v, g_f, float(loss_vol), float(loss_feas), cfg.beta, cfg.eps_lb, max(self.eps_ub, cfg.eps_lb)
+            )
+            _set_grad(self.params, -d)
+            region = REGION_CODES[name]
+        self.optimizer.step()
+        self.step_count += 1
+        info = {"loss_vol": float(loss_vol.detach()), "loss_feas": float(loss_feas.detach()), "region": region, "lam": lam, **stats}
+        if self.step_count % cfg.log_every == 0 or self.step_count == 1:
+            h = self.history
+            h.iteration.append(self.step_count)
+            h.loss_vol.append(info["loss_vol"])
+            h.loss_feas.append(info["loss_feas"])
+            h.region.append(region)
+            h.lam.append(lam if np.isfinite(lam) else -1.0)
+            h.volume_fraction.append(stats["volume_fraction"])
+            h.violation_fraction.append(stats["violation_fraction"])
+            h.seconds.append(time.perf_counter() - self.start)
+        return info
+
+    def phases(self) -> list[tuple[str, int]]:
+        cfg = self.config
+        main = max(cfg.iterations - cfg.init_iterations - cfg.final_iterations, 0)
+        if cfg.method == "linear":
+            return [("linear", cfg.init_iterations + main), ("feasibility", cfg.final_iterations)]
+        return [("linear", cfg.init_iterations), ("pareto", main), ("feasibility", cfg.final_iterations)]
+
+    def run(self, progress: Callable[[int, int, dict], None] | None = None) -> NeuralBarrier:
+        total = sum(n for _, n in self.phases())
+        done = 0
+        for phase, count in self.phases():
+            for _ in range(count):
+                info = self.step(phase)
+                done += 1
+                if progress is not None:
+                    progress(done, total, {"phase": phase, **info})
+        return self.barrier
+
+
+def train(
+    system: ControlAffineSystem,
+    config: TrainConfig | None = None,
+    hard_set: np.ndarray | None = None,
+    progress: Callable[[int, int, dict], None] | None = None,
+) -> tuple[NeuralBarrier, History]:
+    """Train a PCBF for a system; returns the barrier and its history."""
+    trainer = Trainer(system, config or TrainConfig(), hard_set=hard_set)
+    trainer.run(progress)
+    return trainer.barrier, trainer.history
