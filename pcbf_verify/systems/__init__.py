@@ -30,8 +30,16 @@ __all__ = [
 ]
 
 
+def _one_line(exc: BaseException) -> str:
+    """Return an exception's message on one line (CasADi and import errors span several)."""
+    text = " ".join(str(exc).split())
+    return text[:300] if text else type(exc).__name__
+
+
 def get_system(reference: str, params: dict | None = None) -> ControlAffineSystem:
     """Build a system from a catalog name or ``package.module:function`` with keyword parameters."""
+    if params is not None and not isinstance(params, dict):
+        raise InputError(f"system parameters must be a dict, got {type(params).__name__}")
     params = dict(params or {})
     if not isinstance(reference, str) or not reference:
         raise InputError("system reference must be a non-empty string")
@@ -42,7 +50,7 @@ def get_system(reference: str, params: dict | None = None) -> ControlAffineSyste
         try:
             module = importlib.import_module(module_name)
         except Exception as exc:  # an import can fail in any way; the user gets one line
-            raise InputError(f"cannot import module '{module_name}' for system '{reference}': {exc}") from None
+            raise InputError(f"cannot import module '{module_name}' for system '{reference}': {_one_line(exc)}") from None
         factory = getattr(module, func_name, None)
         if factory is None or not callable(factory):
             raise InputError(f"module '{module_name}' has no function '{func_name}'")
@@ -51,13 +59,18 @@ def get_system(reference: str, params: dict | None = None) -> ControlAffineSyste
     else:
         raise InputError(f"unknown system '{reference}'; catalog: {', '.join(CATALOG)}; or use package.module:function")
     try:
-        inspect.signature(factory).bind(**params)
-    except TypeError as exc:
-        raise InputError(f"bad parameters for system '{reference}': {exc}") from None
+        signature = inspect.signature(factory)
+    except (TypeError, ValueError):  # some builtins have no signature; the call below still checks
+        signature = None
+    if signature is not None:
+        try:
+            signature.bind(**params)
+        except TypeError as exc:
+            raise InputError(f"bad parameters for system '{reference}': {_one_line(exc)}") from None
     try:
         system = factory(**params)
     except Exception as exc:
-        raise InputError(f"system '{reference}' failed to build: {exc}") from None
+        raise InputError(f"system '{reference}' failed to build: {_one_line(exc)}") from None
     if not isinstance(system, ControlAffineSystem):
         raise InputError(f"'{reference}' returned {type(system).__name__}, not a ControlAffineSystem")
     if system.reference != reference:

@@ -52,11 +52,14 @@ class InputPolytope:
             u = np.linalg.solve(sub, b[list(rows)])
             if np.all(A @ u <= b + tol) and not any(np.allclose(u, v, atol=1e-9) for v in found):
                 found.append(u)
+        if not (np.all(np.isfinite(A)) and np.all(np.isfinite(b))):
+            raise ValueError("input polytope A u <= b needs finite A and b")
         if len(found) < m + 1:
             raise ValueError("input polytope is empty, lower-dimensional or unbounded")
         vertices = np.array(found)
-        # A bounded polytope: every direction is blocked by some constraint.
-        if np.linalg.matrix_rank(A) < m:
+        # Bounded iff no direction d != 0 has A d <= 0.  Vertices alone cannot tell: an
+        # unbounded set can have m + 1 vertices, and its sup over u is not a vertex max.
+        if np.linalg.matrix_rank(A) < m or not _recession_cone_trivial(A):
             raise ValueError("input polytope is unbounded")
         return cls(A=A, b=b, vertices=vertices)
 
@@ -79,12 +82,36 @@ class InputPolytope:
         return np.all(u @ self.A.T <= self.b + tol, axis=1)
 
 
+def _recession_cone_trivial(A: np.ndarray) -> bool:
+    """Return True when {d : A d <= 0} = {0}, i.e. {A u <= b} is bounded (one LP per +-e_i)."""
+    from scipy.optimize import linprog
+
+    m = A.shape[1]
+    for i in range(m):
+        for sign in (1.0, -1.0):
+            cost = np.zeros(m)
+            cost[i] = -sign  # maximize sign * d_i over the cone, capped at 1
+            res = linprog(cost, A_ub=A, b_ub=np.zeros(len(A)), bounds=[(-1.0, 1.0)] * m, method="highs")
+            if res.status != 0 or -res.fun > 1e-9:
+                return False
+    return True
+
+
+def _check_sharpness(sharpness: float) -> float:
+    """Return the sharpness as a float; a value <= 0 would turn the soft-min into a soft-max."""
+    k = float(sharpness)
+    if not (np.isfinite(k) and k > 0):
+        raise ValueError(f"sharpness must be a finite number > 0, got {sharpness!r}")
+    return k
+
+
 def soft_min(terms: list, sharpness: float) -> ca.SX:
     """Smooth under-approximation of min(terms): -log(sum exp(-k t))/k <= min(t).
 
     The log-sum-exp of k*(-t) is at least its largest entry, so the soft-min never
     exceeds the true minimum and {soft_min >= 0} lies inside {min >= 0}.
     """
+    sharpness = _check_sharpness(sharpness)
     stacked = ca.vertcat(*terms)
     return -ca.log(ca.sum1(ca.exp(-sharpness * stacked))) / sharpness
 
@@ -94,14 +121,18 @@ def soft_max(terms: list, sharpness: float) -> ca.SX:
 
     Used for unions (an obstacle's outside); the shift by log(N)/k keeps it below the max.
     """
+    sharpness = _check_sharpness(sharpness)
     stacked = ca.vertcat(*terms)
-    return (ca.log(ca.sum1(ca.exp(sharpness * stacked))) - np.log(len(terms))) / sharpness
+    return (ca.log(ca.sum1(ca.exp(sharpness * stacked))) - np.log(stacked.numel())) / sharpness
 
 
 def box_constraints(x: ca.SX, lo, hi, indices) -> list:
     """The two faces of each box coordinate as constraints >= 0, normalized by the half-width."""
     terms = []
     for i, a, b in zip(indices, lo, hi):
+        if not (np.isfinite(a) and np.isfinite(b) and a < b):
+            # lo >= hi would flip the normalization and put {h >= 0} outside the box.
+            raise ValueError(f"box constraint on x[{i}] needs finite lo < hi, got [{a}, {b}]")
         r = (b - a) / 2.0
         terms.append((x[i] - a) / r)  # >= 0 above the lower face
         terms.append((b - x[i]) / r)  # >= 0 below the upper face

@@ -12,7 +12,7 @@ def double_integrator(sharpness: float = 20.0) -> ControlAffineSystem:
     """X = [-6, 6]^2, U = [-1, 1], S = [-5, 5]^2 with h the soft-min of its normalized faces."""
     L, V, a = 5.0, 5.0, 1.0
     x = ca.SX.sym("x", 2)
-    p, v = x[0], x[1]
+    v = x[1]
     h = soft_min(box_constraints(x, [-L, -V], [L, V], [0, 1]), sharpness)
 
     def true_safe(z):

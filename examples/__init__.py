@@ -1,0 +1,1 @@
+"""Worked examples: user systems written outside the catalog (see docs/systems.md)."""

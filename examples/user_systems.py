@@ -1,0 +1,85 @@
+"""A user system written in its own module, named ``examples.user_systems:damped_cart``.
+
+This is the worked example of docs/systems.md: a cart on a rail with viscous
+friction, p' = v, v' = -c v + u, pushed by a bounded force |u| <= u_max, that
+must stay in the box |p| <= p_max, |v| <= v_max.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from pcbf_verify.systems import ControlAffineSystem, InputPolytope, box_constraints, soft_min
+
+
+def damped_cart(
+    friction: float = 0.5,
+    u_max: float = 1.0,
+    p_max: float = 2.0,
+    v_max: float = 1.5,
+    sharpness: float = 20.0,
+) -> ControlAffineSystem:
+    """Return the damped cart p' = v, v' = -c v + u with S = [-p_max, p_max] x [-v_max, v_max]."""
+    if not (friction >= 0 and u_max > 0 and p_max > 0 and v_max > 0):
+        # Raised as ValueError; get_system turns it into one InputError line for the user.
+        raise ValueError("damped_cart needs friction >= 0 and positive u_max, p_max, v_max")
+    x = ca.SX.sym("x", 2)
+    v = x[1]  # velocity; the position x[0] enters only h
+    # h is the soft-min of the normalized faces of S: never above the true minimum,
+    # so {h >= 0} lies inside S, and h < 0 on the faces of X (X is S grown by 25 %).
+    h = soft_min(box_constraints(x, [-p_max, -v_max], [p_max, v_max], [0, 1]), sharpness)
+
+    def true_safe(z: np.ndarray) -> np.ndarray:
+        return (np.abs(z[:, 0]) <= p_max) & (np.abs(z[:, 1]) <= v_max)
+
+    return ControlAffineSystem(
+        name="damped_cart",
+        x=x,
+        f=ca.vertcat(v, -friction * v),
+        g=ca.vertcat(0, 1),
+        h=h,
+        state_lo=(-1.25 * p_max, -1.25 * v_max),
+        state_hi=(1.25 * p_max, 1.25 * v_max),
+        inputs=InputPolytope.box([-u_max], [u_max]),
+        state_names=("p", "v"),
+        input_names=("u",),
+        # Every argument goes into params: the model file stores them and the
+        # loader rebuilds the system from them, so the fingerprint must see them all.
+        params={
+            "friction": float(friction),
+            "u_max": float(u_max),
+            "p_max": float(p_max),
+            "v_max": float(v_max),
+            "sharpness": float(sharpness),
+        },
+        safe_set=f"|p| <= {p_max}, |v| <= {v_max}",
+        true_safe=true_safe,
+        safe_box=((-p_max, -v_max), (p_max, v_max)),
+        notes="worked example of a user system (docs/systems.md)",
+    )
+
+
+def damped_cart_polytope(friction: float = 0.5, sharpness: float = 20.0) -> ControlAffineSystem:
+    """Return a two-input damped cart whose input set is a hexagon given by half-spaces A u <= b."""
+    x = ca.SX.sym("x", 2)
+    v = x[1]  # velocity; the position x[0] enters only h
+    h = soft_min(box_constraints(x, [-2.0, -1.5], [2.0, 1.5], [0, 1]), sharpness)
+    # Two thrusters on one axis; their combined and differential use is limited.
+    A = np.array([[1, 0], [-1, 0], [0, 1], [0, -1], [1, 1], [-1, -1]], dtype=float)
+    b = np.array([1, 1, 1, 1, 1.5, 1.5])
+    return ControlAffineSystem(
+        name="damped_cart_polytope",
+        x=x,
+        f=ca.vertcat(v, -friction * v),
+        g=ca.horzcat(ca.vertcat(0, 1), ca.vertcat(0, 0.5)),
+        h=h,
+        state_lo=(-2.5, -2.0),
+        state_hi=(2.5, 2.0),
+        inputs=InputPolytope.from_halfspaces(A, b),
+        state_names=("p", "v"),
+        input_names=("u1", "u2"),
+        params={"friction": float(friction), "sharpness": float(sharpness)},
+        safe_set="|p| <= 2, |v| <= 1.5",
+        safe_box=((-2.0, -1.5), (2.0, 1.5)),
+    )
