@@ -1,0 +1,631 @@
+"""The report folder: certificate.json, appendix.md/.tex, junit.xml and figures, written atomically.
+
+The appendix is rendered from the certificate dictionary and the list of figure files
+alone (``render_appendix``), so ``regenerate_appendix(folder)`` rebuilds it from a
+committed report without the model.  It states what the certificate shows and nothing
+more: an inconclusive run reads as inconclusive, a statistical one as statistical.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import tempfile
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+from certify.junit import junit_xml
+from pcbf_verify.errors import InputError
+
+SCHEMA_PATH = Path(__file__).with_name("certificate.schema.json")
+SCHEMA_TAG = "pcbf-verify-certificate"
+REPORT_FILES = ("certificate.json", "appendix.md", "appendix.tex", "appendix_standalone.tex", "junit.xml", "figures")
+FIGURE_DIR = "figures"
+MAX_COUNTEREXAMPLE_ROWS = 20
+
+
+class CertificateError(ValueError):
+    """A certificate dictionary that does not match the shipped schema (a bug upstream, not user input)."""
+
+
+# ----------------------------------------------------------------------------- schema
+
+
+@lru_cache(maxsize=1)
+def _schema_text() -> str:
+    return SCHEMA_PATH.read_text(encoding="utf-8")
+
+
+def load_schema() -> dict:
+    """Return the shipped certificate JSON Schema (draft 2020-12) as a fresh dict."""
+    return json.loads(_schema_text())
+
+
+def certificate_errors(cert: Any) -> list[str]:
+    """Return every schema violation of ``cert`` as 'path: message' lines (empty when valid)."""
+    from jsonschema import Draft202012Validator
+
+    validator = Draft202012Validator(load_schema())
+    errors = sorted(validator.iter_errors(cert), key=lambda e: list(map(str, e.absolute_path)))
+    return [f"{'/'.join(map(str, e.absolute_path)) or '(root)'}: {e.message[:300]}" for e in errors]
+
+
+def validate_certificate(cert: Any) -> None:
+    """Raise CertificateError naming the first violations when ``cert`` does not match the schema."""
+    errors = certificate_errors(cert)
+    if errors:
+        more = f" (and {len(errors) - 3} more)" if len(errors) > 3 else ""
+        raise CertificateError("certificate does not match the schema: " + "; ".join(errors[:3]) + more)
+
+
+def json_safe(value: Any) -> Any:
+    """Return ``value`` as plain JSON types: numpy scalars/arrays unwrapped, tuples as lists, non-finite floats as null."""
+    if isinstance(value, dict):
+        return {str(k): json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_safe(v) for v in value]
+    if hasattr(value, "tolist") and not isinstance(value, (str, bytes)):
+        return json_safe(value.tolist())
+    if isinstance(value, bool) or value is None or isinstance(value, (str, int)):
+        return value
+    if isinstance(value, float):
+        # JSON has no NaN or infinity; null says "no number" without inventing one.
+        return value if math.isfinite(value) else None
+    return str(value)
+
+
+def certificate_dict(certification: Any) -> dict:
+    """Return the JSON-safe certificate dictionary of a Certification (``.to_dict()``) or of a dict."""
+    raw = certification if isinstance(certification, dict) else certification.to_dict()
+    return json_safe(raw)
+
+
+def dumps_certificate(cert: dict) -> str:
+    """Return the certificate as indented JSON text (strict: no NaN)."""
+    return json.dumps(cert, indent=2, allow_nan=False) + "\n"
+
+
+# ----------------------------------------------------------------------------- the folder
+
+
+def is_report_folder(path: Path) -> bool:
+    """Return whether ``path`` is a folder this module wrote (or an empty one), which may be replaced."""
+    path = Path(path)
+    if not path.is_dir():
+        return False
+    entries = list(path.iterdir())
+    if not entries:
+        return True
+    try:
+        tag = json.loads((path / "certificate.json").read_text(encoding="utf-8")).get("schema")
+    except (OSError, ValueError, AttributeError):
+        return False
+    if tag != SCHEMA_TAG:
+        return False
+    # Compiling the appendix in place leaves LaTeX's own files beside ours: those are fine to replace too.
+    return all(e.name in REPORT_FILES or e.name.startswith("appendix_standalone.") for e in entries)
+
+
+def check_out_dir(path: Path) -> Path:
+    """Return ``path`` if a report may be written there, else raise InputError (a file, or a foreign folder)."""
+    path = Path(path)
+    if path.exists() or path.is_symlink():
+        if not path.is_dir() or path.is_symlink():
+            raise InputError(f"{path}: exists and is not a report folder; choose another --out")
+        if not is_report_folder(path):
+            raise InputError(f"{path}: is a folder that is not a pcbf-verify report; refusing to overwrite it")
+    parent = path.absolute().parent
+    if parent.exists() and not parent.is_dir():
+        raise InputError(f"{parent}: is not a folder")
+    return path
+
+
+def _replace_folder(new: Path, target: Path) -> None:
+    """Move the finished folder ``new`` to ``target``, replacing an old report there; never half-written."""
+    if not target.exists():
+        os.rename(new, target)
+        return
+    old = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=target.parent))
+    os.rmdir(old)
+    os.rename(target, old)
+    try:
+        os.rename(new, target)
+    except BaseException:
+        os.rename(old, target)
+        raise
+    shutil.rmtree(old, ignore_errors=True)
+
+
+def _artifacts_of(certification: Any) -> dict[str, dict]:
+    """Return {check name: artifacts} from a Certification's checks (a plain dict has none)."""
+    found: dict[str, dict] = {}
+    for check in getattr(certification, "checks", None) or []:
+        artifacts = getattr(check, "artifacts", None)
+        if isinstance(artifacts, dict) and artifacts:
+            found[getattr(check, "name", "")] = artifacts
+    return found
+
+
+def write_report(certification: Any, out_dir, barrier=None, history: dict | None = None) -> Path:
+    """Write the report folder for a certification atomically and return its path.
+
+    ``certification`` is a Certification (its checks' artifacts feed the figures) or a
+    certificate dict.  ``barrier`` draws the set and margin figures, ``history`` the training curves.
+    """
+    from certify.figures import make_figures
+
+    cert = certificate_dict(certification)
+    validate_certificate(cert)
+    text = dumps_certificate(cert)
+    barrier = barrier if barrier is not None else getattr(certification, "barrier", None)
+    out = check_out_dir(Path(out_dir))
+    out.absolute().parent.mkdir(parents=True, exist_ok=True)
+    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.tmp-", dir=out.absolute().parent))
+    try:
+        (tmp / "certificate.json").write_text(text, encoding="utf-8")
+        (tmp / "junit.xml").write_bytes(junit_xml(cert))
+        figures = make_figures(cert, tmp / FIGURE_DIR, _artifacts_of(certification), barrier, history)
+        _write_appendix(tmp, cert, figures)
+        _replace_folder(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+STANDALONE_TEX = r"""% Compiles the appendix on its own: pdflatex appendix_standalone.tex (in the report folder).
+\documentclass[11pt]{article}
+\usepackage[T1]{fontenc}
+\usepackage{lmodern}
+\usepackage[margin=2.2cm]{geometry}
+\usepackage{booktabs}
+\usepackage{graphicx}
+\begin{document}
+\input{appendix}
+\end{document}
+"""
+
+
+def _write_appendix(folder: Path, cert: dict, figures: list[str]) -> tuple[Path, Path]:
+    from pcbf_verify.checkpoint import atomic_write_bytes
+
+    md, tex = render_appendix(cert, figures)
+    paths = (folder / "appendix.md", folder / "appendix.tex", folder / "appendix_standalone.tex")
+    for path, content in zip(paths, (md, tex, STANDALONE_TEX)):
+        atomic_write_bytes(path, lambda handle, content=content: handle.write(content.encode("utf-8")))
+    return paths[0], paths[1]
+
+
+def figure_names_in(folder: Path) -> list[str]:
+    """Return the figure stems present in a report folder as both PNG and PDF, in the usual order."""
+    from certify.figures import FIGURE_ORDER
+
+    fig_dir = Path(folder) / FIGURE_DIR
+    stems = {p.stem for p in fig_dir.glob("*.pdf") if (fig_dir / f"{p.stem}.png").is_file()} if fig_dir.is_dir() else set()
+    return [s for s in FIGURE_ORDER if s in stems] + sorted(stems - set(FIGURE_ORDER))
+
+
+def regenerate_appendix(folder) -> tuple[Path, Path]:
+    """Rebuild appendix.md/.tex of a report folder from its certificate.json and figures; return their paths."""
+    folder = Path(folder)
+    try:
+        cert = json.loads((folder / "certificate.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise InputError(f"{folder}: no readable certificate.json ({exc})") from None
+    try:
+        validate_certificate(cert)
+    except CertificateError as exc:
+        raise InputError(f"{folder}/certificate.json: {exc}") from None
+    return _write_appendix(folder, cert, figure_names_in(folder))
+
+
+# ----------------------------------------------------------------------------- rendering
+# The appendix is built once as a list of blocks, then written as Markdown and as LaTeX,
+# so the two versions cannot say different things.
+
+
+class Seg:
+    """A piece of inline text: plain, code, bold, or math with its Markdown and LaTeX spellings."""
+
+    def __init__(self, kind: str, text: str, tex: str | None = None):
+        self.kind, self.text, self.tex = kind, text, tex
+
+
+def T(text) -> Seg:
+    return Seg("text", str(text))
+
+
+def C(text) -> Seg:
+    return Seg("code", str(text))
+
+
+def B(text) -> Seg:
+    return Seg("bold", str(text))
+
+
+def M(md: str, tex: str) -> Seg:
+    return Seg("math", md, tex)
+
+
+def N(value) -> Seg:
+    """A number: compact in Markdown, with a proper exponent in LaTeX."""
+    if value is None:
+        return T("n/a")
+    if isinstance(value, bool):
+        return T("yes" if value else "no")
+    if isinstance(value, int):
+        return T(str(value))
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        return T(str(value))
+    if not math.isfinite(v):
+        return T(str(v))
+    if v == 0:
+        return T("0")
+    text = f"{v:.4g}"
+    if "e" not in text:
+        return T(text)
+    mant, exp = text.split("e")
+    return M(text, f"${mant}\\times 10^{{{int(exp)}}}$")
+
+
+H_THETA = M("h_θ", r"$h_\theta$")
+GEQ = M("≥", r"$\geq$")
+
+
+def _para(*segs) -> list[Seg]:
+    return [s if isinstance(s, Seg) else T(s) for s in segs]
+
+
+_TEX_CHARS = {
+    "\\": r"\textbackslash{}", "&": r"\&", "%": r"\%", "$": r"\$", "#": r"\#", "_": r"\_", "{": r"\{", "}": r"\}",
+    "~": r"\textasciitilde{}", "^": r"\textasciicircum{}", "<": r"\textless{}", ">": r"\textgreater{}",
+    "|": r"\textbar{}", "\n": " ",
+}
+_TEX_UNICODE = {
+    "θ": r"$\theta$", "α": r"$\alpha$", "β": r"$\beta$", "γ": r"$\gamma$", "δ": r"$\delta$", "ε": r"$\varepsilon$",
+    "λ": r"$\lambda$", "ω": r"$\omega$", "φ": r"$\phi$", "ψ": r"$\psi$", "π": r"$\pi$", "∇": r"$\nabla$",
+    "≥": r"$\geq$", "≤": r"$\leq$", "∈": r"$\in$", "∉": r"$\notin$", "⊆": r"$\subseteq$", "∩": r"$\cap$",
+    "∖": r"$\setminus$", "×": r"$\times$", "·": r"$\cdot$", "−": "-", "–": "--", "—": "---", "…": r"\dots{}",
+    "²": r"$^2$", "³": r"$^3$", "ᵀ": r"$^\top$", "∞": r"$\infty$", "≈": r"$\approx$", "→": r"$\to$", "∂": r"$\partial$",
+    "‖": r"$\|$", "√": r"$\sqrt{}$", "“": "``", "”": "''", "’": "'", "‘": "`", "°": r"$^\circ$", "±": r"$\pm$",
+}
+
+
+def tex_escape(text: str) -> str:
+    """Return ``text`` as LaTeX source safe in any paper: specials escaped, Unicode mapped, the rest as '?'."""
+    out = []
+    for ch in str(text):
+        if ch in _TEX_CHARS:
+            out.append(_TEX_CHARS[ch])
+        elif ch in _TEX_UNICODE:
+            out.append(_TEX_UNICODE[ch])
+        elif ord(ch) < 128:
+            out.append(ch if ch.isprintable() or ch == " " else " ")
+        else:
+            out.append("?")
+    return "".join(out)
+
+
+def _tex_code(text: str) -> str:
+    # Long tokens (hashes, JSON) get break points so table cells can wrap.
+    pieces, run = [], 0
+    for ch in str(text):
+        pieces.append(tex_escape(ch))
+        run += 1
+        if ch in ",:/._-= " or run >= 16:
+            pieces.append(r"\allowbreak{}")
+            run = 0
+    return r"\texttt{" + "".join(pieces) + "}"
+
+
+def _md_escape(text: str) -> str:
+    out = str(text).replace("\\", "\\\\")
+    for ch in "*_`|<[]":
+        out = out.replace(ch, "\\" + ch)
+    return out.replace("\n", " ")
+
+
+def _md(segs) -> str:
+    parts = []
+    for s in segs if isinstance(segs, list) else [segs]:
+        if s.kind == "text":
+            parts.append(_md_escape(s.text))
+        elif s.kind == "code":
+            parts.append("`" + s.text.replace("`", "'").replace("|", "\\|").replace("\n", " ") + "`")
+        elif s.kind == "bold":
+            parts.append("**" + _md_escape(s.text) + "**")
+        else:
+            parts.append(s.text)
+    return "".join(parts)
+
+
+def _tex(segs) -> str:
+    parts = []
+    for s in segs if isinstance(segs, list) else [segs]:
+        if s.kind == "text":
+            parts.append(tex_escape(s.text))
+        elif s.kind == "code":
+            parts.append(_tex_code(s.text))
+        elif s.kind == "bold":
+            parts.append(r"\textbf{" + tex_escape(s.text) + "}")
+        else:
+            parts.append(s.tex)
+    return "".join(parts)
+
+
+def _cell(value) -> list[Seg]:
+    if isinstance(value, list) and all(isinstance(v, Seg) for v in value):
+        return value
+    if isinstance(value, Seg):
+        return [value]
+    return [T(value)]
+
+
+class Doc:
+    """An ordered list of blocks rendered to Markdown and to a LaTeX fragment."""
+
+    def __init__(self):
+        self.md: list[str] = []
+        self.tex: list[str] = []
+
+    def section(self, title: str, label: str) -> None:
+        self.md.append(f"# {_md_escape(title)}\n")
+        self.tex.append(f"\\section{{{tex_escape(title)}}}\\label{{{label}}}\n")
+
+    def subsection(self, title: list[Seg] | str) -> None:
+        segs = _cell(title)
+        self.md.append(f"## {_md(segs)}\n")
+        self.tex.append(f"\\subsection*{{{_tex(segs)}}}\n")
+
+    def subsubsection(self, title: list[Seg] | str) -> None:
+        segs = _cell(title)
+        self.md.append(f"### {_md(segs)}\n")
+        self.tex.append(f"\\subsubsection*{{{_tex(segs)}}}\n")
+
+    def para(self, *segs) -> None:
+        segs = _para(*segs)
+        self.md.append(_md(segs) + "\n")
+        self.tex.append(_tex(segs) + "\n")
+
+    def items(self, rows: list[list[Seg]]) -> None:
+        self.md.append("\n".join(f"- {_md(r)}" for r in rows) + "\n")
+        self.tex.append("\\begin{itemize}\n" + "\n".join(f"  \\item {_tex(r)}" for r in rows) + "\n\\end{itemize}\n")
+
+    def table(self, header: list[str], rows: list[list], colspec: str, small: bool = False) -> None:
+        head = [_cell(h) for h in header]
+        body = [[_cell(c) for c in row] for row in rows]
+        md = ["| " + " | ".join(_md(h) for h in head) + " |", "|" + "|".join("---" for _ in head) + "|"]
+        md += ["| " + " | ".join(_md(c) for c in row) + " |" for row in body]
+        self.md.append("\n".join(md) + "\n")
+        tex = ["\\begin{center}", "\\small" if small else "", f"\\begin{{tabular}}{{{colspec}}}", "\\toprule",
+               " & ".join(_tex(h) for h in head) + r" \\", "\\midrule"]
+        tex += [" & ".join(_tex(c) for c in row) + r" \\" for row in body]
+        tex += ["\\bottomrule", "\\end{tabular}", "\\end{center}"]
+        self.tex.append("\n".join(t for t in tex if t) + "\n")
+
+    def figure(self, stem: str, caption: list[Seg], width: str = "0.8\\linewidth") -> None:
+        self.md.append(f"![{_md_escape(stem)}]({FIGURE_DIR}/{stem}.png)\n\n*Figure ({_md_escape(stem)}):* {_md(caption)}\n")
+        self.tex.append(
+            "\\begin{figure}[htbp]\n\\centering\n"
+            f"\\includegraphics[width={width}]{{{FIGURE_DIR}/{stem}.pdf}}\n"
+            f"\\caption{{{_tex(caption)}}}\\label{{fig:pcbf-{stem}}}\n\\end{{figure}}\n"
+        )
+
+    def render(self) -> tuple[str, str]:
+        tex_head = ("% pcbf-verify verification appendix: \\input this file; it needs \\usepackage{booktabs,graphicx}.\n"
+                    "% Figure paths are relative to the report folder (set \\graphicspath when inputting from elsewhere).\n"
+                    "% Generated from certificate.json; regenerate with certify.report.regenerate_appendix(folder).\n")
+        return "\n".join(self.md), tex_head + "\n".join(self.tex)
+
+
+def _compact(value, limit: int = 160) -> str:
+    text = value if isinstance(value, str) else json.dumps(value, sort_keys=True, separators=(", ", ": "))
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
+def _flatten(figures: dict, prefix: str = "") -> list[tuple[str, Any]]:
+    rows: list[tuple[str, Any]] = []
+    for key, value in figures.items():
+        name = f"{prefix}{key}"
+        if isinstance(value, dict) and value and len(prefix.split(".")) < 3:
+            rows += _flatten(value, name + ".")
+        else:
+            rows.append((name, value))
+    return rows
+
+
+def _value_cell(value) -> list[Seg]:
+    if value is None or isinstance(value, (bool, int, float)):
+        return [N(value)]
+    if isinstance(value, str):
+        return [T(value)]
+    return [C(_compact(value))]
+
+
+def _vector(x) -> str:
+    return "(" + ", ".join(f"{float(v):.4g}" for v in x) + ")"
+
+
+def _verdict_block(doc: Doc, cert: dict) -> None:
+    verdict, level = cert["verdict"], cert.get("level")
+    cex = cert.get("counterexamples", [])
+    stat = cert.get("statistical") or {}
+    if verdict == "certified" and level == "sound":
+        doc.para(B("Verdict: certified (level: sound)."),
+                 T(" Interval branch-and-bound proved the claim below on all of C, with floating-point rounding "
+                   "accounted for."))
+    elif verdict == "certified":
+        segs = [B("Verdict: certified (level: statistical)."), T(" This is not a proof. ")]
+        if stat:
+            segs += [T("No counterexample was found by the searches and "), N(stat.get("samples")),
+                     T(" i.i.d. samples of C; with confidence 1 - beta = "), N(1 - float(stat.get("beta", 0.0))),
+                     T(", the probability that a point of C drawn like the samples violates the condition is at most "),
+                     N(stat.get("violation_bound")), T(" (the bound ln(1/beta)/N).")]
+        else:
+            segs += [T("The certificate holds no statistical record.")]
+        doc.para(*segs)
+    elif verdict == "refuted":
+        rechecked = sum(bool(c.get("rechecked")) for c in cex)
+        doc.para(B("Verdict: refuted."), T(" The claim is false: "), N(len(cex)),
+                 T(" counterexample(s) with "), H_THETA, T("(x) "), GEQ, T(" 0 and c(x) < m were found, "), N(rechecked),
+                 T(" of them re-checked independently of the search that found them. The barrier is not certified."))
+    else:
+        doc.para(B("Verdict: inconclusive."),
+                 T(" Nothing was refuted and nothing was proved within the budget. This is not a certificate: the "
+                   "claim below is neither shown nor refuted."))
+    doc.para(T("Exit code of pcbf-certify: "), N(cert.get("exit_code")), T(". Created "), T(cert.get("created", "?")), T("."))
+
+
+def _figure_caption(stem: str, cert: dict) -> list[Seg]:
+    names = cert["system"]["state_names"]
+    slice_note: list[Seg] = []
+    if len(names) > 2:
+        dom = cert["claim"]["domain"]
+        centre = [(a + b) / 2 for a, b in zip(dom["state_lo"], dom["state_hi"])]
+        slice_note = [T(f" This is a 2-D slice through {names[0]} and {names[1]}, with "
+                        + ", ".join(f"{n} = {c:.4g}" for n, c in zip(names[2:], centre[2:]))
+                        + " (the centre of X); it does not show all of C.")]
+    has_kernel = bool(cert["system"].get("kernel_description"))
+    if stem == "sets":
+        return [T("The true safe set S (solid), {h "), GEQ, T(" 0} (dashed), C = {"), H_THETA, T(" "), GEQ,
+                T(" 0} (filled)"), T(", the analytic viability kernel (dotted)" if has_kernel else ""),
+                T(" and the counterexamples (crosses), if any."), *slice_note]
+    if stem == "margin":
+        return [T("The margin c(x) = max over the input vertices of the condition, on C only (blank outside C); "
+                  "the black line is c = m where c drops below it; crosses mark counterexamples."), *slice_note]
+    if stem == "proof":
+        note = [] if len(names) <= 2 else [T(" Boxes are projected onto the first two states.")]
+        return [T("Boxes of the interval branch-and-bound: proved (green: c "), GEQ, T(" m on the whole box), outside C "
+                  "(grey: "), H_THETA, T(" < 0 on the whole box) and undecided (red, drawn on top, at least one pixel "
+                  "each)."), *note]
+    if stem == "training":
+        return [T("Training history from the model file: every numeric series it records, by record index.")]
+    return [T(f"Figure {stem}.")]
+
+
+def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
+    """Return (Markdown, LaTeX fragment) of the verification appendix for a certificate and its figure stems."""
+    figure_names = list(figure_names)
+    doc = Doc()
+    system, claim, model = cert["system"], cert["claim"], cert["model"]
+    doc.section(f"Verification appendix: {system.get('name', system.get('ref', 'system'))}", "sec:pcbf-verification")
+    _verdict_block(doc, cert)
+
+    doc.subsection("Claim")
+    doc.para(T(claim["text"]))
+    alpha = claim.get("alpha", {})
+    doc.table(["Quantity", "Value"], [
+        ["condition", [C(claim["condition"])]],
+        ["margin m", [N(claim["margin"])]],
+        ["level set of C", [N(claim.get("level_set", 0.0))]],
+        ["alpha", [T(f"{alpha.get('kind', '?')}, gamma = "), N(alpha.get("gamma"))]],
+    ], "lp{0.62\\linewidth}")
+    dom = claim["domain"]
+    names = system["state_names"]
+    doc.para(T("The state box X (periodic states wrap around; the boundary rule does not apply along them):"))
+    doc.table(["state", "lower", "upper", "periodic"],
+              [[[C(n)], [N(a)], [N(b)], "yes" if p else "no"]
+               for n, a, b, p in zip(names, dom["state_lo"], dom["state_hi"], dom["periodic"])], "lrrl")
+
+    doc.subsection("System and model")
+    vertices = system.get("vertices", [])
+    vert_text = "; ".join(_vector(v) for v in vertices[:8]) + (f"; ... ({len(vertices)} in all)" if len(vertices) > 8 else "")
+    rows = [
+        ["system reference", [C(system["ref"])]],
+        ["parameters", [C(_compact(system.get("params", {})))]],
+        ["fingerprint", [C(system["fingerprint"])]],
+        ["inputs", [T(", ".join(system.get("input_names", []))), T(f"; {len(vertices)} vertices of U: "), T(vert_text)]],
+        ["safe set S", [T(system.get("safe_set") or "{h >= 0}")]],
+        ["viability kernel", [T(system.get("kernel_description") or "not known for this system")]],
+        ["model file", [C(model.get("path") or "(not from a file)")]],
+        ["model sha256", [C(model.get("sha256") or "n/a")]],
+        ["barrier kind", [T(model.get("kind", "?"))]],
+        ["architecture", [C(_compact(model.get("architecture"))) if model.get("architecture") else T("n/a")]],
+    ]
+    if model.get("training"):
+        rows.append(["training", [C(_compact(model["training"], 240))]])
+    doc.table(["Item", "Value"], rows, "lp{0.68\\linewidth}", small=True)
+
+    doc.subsection("Checks")
+    checks = cert.get("checks", [])
+    if checks:
+        doc.table(["check", "status", "seconds", "summary"],
+                  [[[C(c["name"])], [B(c["status"])], [N(round(float(c["seconds"]), 3))], [T(c["summary"])]] for c in checks],
+                  "llrp{0.55\\linewidth}", small=True)
+    else:
+        doc.para(T("No checks were run."))
+    attach = {"grid": "margin", "proof": "proof"}
+    placed: set[str] = set()
+    for check in checks:
+        doc.subsubsection([T("Check "), C(check["name"]), T(f": {check['status']}")])
+        doc.para(T(check["summary"]))
+        figs = _flatten(check.get("figures", {}))
+        if figs:
+            doc.table(["figure", "value"], [[[C(k)], _value_cell(v)] for k, v in figs], "lp{0.6\\linewidth}", small=True)
+        n_cex = len(check.get("counterexamples", []))
+        doc.para(T(f"Counterexamples from this check: {n_cex}."))
+        stem = attach.get(check["name"])
+        if stem in figure_names and stem not in placed:
+            doc.figure(stem, _figure_caption(stem, cert))
+            placed.add(stem)
+
+    doc.subsection("Sets")
+    if "sets" in figure_names:
+        doc.figure("sets", _figure_caption("sets", cert))
+        placed.add("sets")
+    else:
+        doc.para(T("No set figure was drawn for this run."))
+    for stem in figure_names:
+        if stem not in placed and stem != "training":
+            doc.figure(stem, _figure_caption(stem, cert))
+            placed.add(stem)
+
+    doc.subsection("Counterexamples")
+    cex = cert.get("counterexamples", [])
+    if cex:
+        shown = cex[:MAX_COUNTEREXAMPLE_ROWS]
+        more = f" The first {len(shown)} are listed; all are in certificate.json." if len(cex) > len(shown) else ""
+        doc.para(T(f"{len(cex)} point(s) with "), H_THETA, T("(x) "), GEQ, T(" 0 and c(x) < m."), T(more))
+        doc.table(["#", f"x = ({', '.join(names)})", "h_theta", "c", "source", "rechecked"],
+                  [[str(i + 1), [C(_vector(c["x"]))], [N(c["h_theta"])], [N(c["c"])], c["source"],
+                    "yes" if c["rechecked"] else "no"] for i, c in enumerate(shown)],
+                  "rp{0.42\\linewidth}rrll", small=True)
+    else:
+        doc.para(T("None of the checks found a counterexample."))
+
+    doc.subsection("Coverage of the viability kernel")
+    cov = cert.get("coverage")
+    if cov:
+        doc.para(T("Coverage is vol(C ∩ K)/vol(K) and leak is vol(C ∖ K) for the known viability kernel K; "
+                   "a leak above zero means C contains states that no admissible input keeps safe."))
+        doc.table(["quantity", "value"], [
+            ["area of S", [N(cov.get("area_S"))]], ["area of C", [N(cov.get("area_C"))]],
+            ["area of the kernel K", [N(cov.get("kernel_area"))]], ["coverage", [N(cov.get("coverage"))]],
+            ["leak", [N(cov.get("leak"))]],
+        ], "lr")
+    else:
+        doc.para(T("No ground truth for the viability kernel is known for this system; coverage and leak are not reported."))
+
+    stat = cert.get("statistical")
+    if stat:
+        doc.subsection("Statistical evidence")
+        doc.table(["quantity", "value"], [["samples N", [N(stat.get("samples"))]], ["beta", [N(stat.get("beta"))]],
+                                          ["bound on P(violation)", [N(stat.get("violation_bound"))]]], "lr")
+        doc.para(T("With confidence 1 - beta, the violation probability is at most the bound. It speaks of the "
+                   "sampling distribution, not of every point: it is not a proof."))
+
+    if "training" in figure_names:
+        doc.subsection("Training")
+        doc.figure("training", _figure_caption("training", cert), width="\\linewidth")
+
+    doc.subsection("Timings, seeds and versions")
+    timings = cert.get("timings", {})
+    doc.table(["step", "seconds"], [[[C(k)], [N(round(float(v), 3))]] for k, v in timings.items()], "lr")
+    doc.para(T("Seeds: "), C(_compact(cert.get("seeds", {}))), T("."))
+    doc.table(["package", "version"], [[[C(k)], [T(str(v))]] for k, v in cert.get("versions", {}).items()], "ll")
+    return doc.render()
