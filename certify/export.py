@@ -1,0 +1,168 @@
+"""CasADi export of a barrier: h_theta, its gradient and the vertex conditions c_v(x) as SX.
+
+The MLP is rebuilt layer by layer from the float64 weights, so the exported
+expressions are the same function torch evaluates (parity is tested to 1e-9).
+A second variant keeps the weights symbolic (``parametric=True``): an IPOPT
+solver built on it is built once per (system, architecture) and re-solved for
+new weights, because building the solver is the slow part.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from pcbf_verify.barrier import AnalyticBarrier, NeuralBarrier
+
+Barrier = NeuralBarrier | AnalyticBarrier
+
+
+def activation_sx(name: str, z: ca.SX) -> ca.SX:
+    """The activation applied elementwise to an SX column, written without overflow."""
+    if name == "tanh":
+        return ca.tanh(z)
+    if name == "softplus":
+        # log(1 + e^z) = max(z, 0) + log1p(e^-|z|): e^-|z| <= 1 never overflows.
+        return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
+    if name == "silu":
+        # sigmoid(z) = (1 + tanh(z/2))/2 is finite everywhere, as are its derivatives.
+        return z * 0.5 * (1 + ca.tanh(0.5 * z))
+    raise ValueError(f"activation '{name}' cannot be exported; use tanh, softplus or silu")
+
+
+def features_sx(x: ca.SX, center: np.ndarray, scale: np.ndarray, periodic: tuple[bool, ...]) -> ca.SX:
+    """The network input: (x_i - c_i)/s_i per state, or sin, cos of a periodic state."""
+    cols = []
+    for i, p in enumerate(periodic):
+        if p:
+            cols += [ca.sin(x[i]), ca.cos(x[i])]
+        else:
+            cols.append((x[i] - float(center[i])) / float(scale[i]))
+    return ca.vertcat(*cols)
+
+
+def mlp_sx(z: ca.SX, weights: list[tuple], activation: str) -> ca.SX:
+    """The scalar MLP output for weights [(W, b)] (numbers or SX), no activation after the last layer."""
+    for k, (W, b) in enumerate(weights):
+        W = ca.DM(W) if isinstance(W, np.ndarray) else W
+        b = ca.DM(np.asarray(b).reshape(-1, 1)) if isinstance(b, np.ndarray) else b
+        z = ca.mtimes(W, z) + b
+        if k < len(weights) - 1:
+            z = activation_sx(activation, z)
+    return z
+
+
+def weight_shapes(barrier: NeuralBarrier) -> list[tuple[tuple[int, int], int]]:
+    """((rows, cols), bias length) per layer of the barrier's network."""
+    return [(tuple(W.shape), b.shape[0]) for W, b in barrier.weights()]
+
+
+def flatten_weights(weights: list[tuple[np.ndarray, np.ndarray]]) -> np.ndarray:
+    """All weights in one float64 vector: per layer W (column-major, CasADi's order) then b."""
+    parts = []
+    for W, b in weights:
+        parts += [np.asarray(W, dtype=float).ravel(order="F"), np.asarray(b, dtype=float).ravel()]
+    return np.concatenate(parts) if parts else np.zeros(0)
+
+
+def symbolic_weights(shapes: list[tuple[tuple[int, int], int]]) -> tuple[ca.SX, list[tuple[ca.SX, ca.SX]]]:
+    """One parameter column p and the layers [(W, b)] cut out of it, in ``flatten_weights`` order."""
+    total = sum(r * c + nb for (r, c), nb in shapes)
+    p = ca.SX.sym("theta", total)
+    layers, k = [], 0
+    for (r, c), nb in shapes:
+        W = ca.reshape(p[k : k + r * c], r, c)
+        k += r * c
+        layers.append((W, p[k : k + nb]))
+        k += nb
+    return p, layers
+
+
+@dataclass
+class BarrierExpressions:
+    """SX expressions of one barrier in the state symbol ``x`` and parameters ``p`` (possibly empty)."""
+
+    x: ca.SX
+    p: ca.SX
+    h_theta: ca.SX  # scalar
+    grad: ca.SX  # (n, 1), dense
+    c_v: ca.SX  # (k, 1), one condition per input vertex
+    network: ca.SX | None  # MLP output (scalar) for a neural barrier
+
+    def function(self, name: str = "barrier") -> ca.Function:
+        """Function (x, p) -> (h_theta, grad h_theta, c_v); p is 0x1 for a fixed-weight export."""
+        return ca.Function(name, [self.x, self.p], [self.h_theta, self.grad, self.c_v], ["x", "p"], ["h_theta", "grad", "c_v"])
+
+
+def _conditions(system, h_theta: ca.SX, grad: ca.SX, gamma: float) -> ca.SX:
+    """c_v = grad . (f + g v) + gamma h_theta for every vertex v of U, as a (k, 1) column."""
+    lf = ca.dot(grad, system.f)
+    lg = ca.mtimes(grad.T, system.g)  # (1, m)
+    V = ca.DM(np.asarray(system.inputs.vertices, dtype=float))  # (k, m)
+    return ca.densify(lf + ca.mtimes(V, lg.T) + gamma * h_theta)
+
+
+def barrier_expressions(barrier: Barrier, parametric: bool = False) -> BarrierExpressions:
+    """Export a NeuralBarrier or AnalyticBarrier; ``parametric`` makes the network weights the parameter p."""
+    system = barrier.system
+    x = system.x
+    gamma = float(barrier.alpha.gamma)
+    if isinstance(barrier, AnalyticBarrier):
+        h_theta = ca.densify(barrier.expression)
+        grad = ca.densify(barrier.grad_expression)
+        return BarrierExpressions(x, ca.SX(0, 1), h_theta, grad, _conditions(system, h_theta, grad, gamma), None)
+    if not isinstance(barrier, NeuralBarrier):
+        raise TypeError(f"cannot export {type(barrier).__name__}; expected NeuralBarrier or AnalyticBarrier")
+    center = barrier.center.detach().numpy()
+    scale = barrier.scale.detach().numpy()
+    z = features_sx(x, center, scale, barrier.periodic)
+    if parametric:
+        p, layers = symbolic_weights(weight_shapes(barrier))
+    else:
+        p, layers = ca.SX(0, 1), barrier.weights()
+    net = mlp_sx(z, layers, barrier.activation)
+    h_theta = ca.densify(system.h - net**2)
+    grad = ca.densify(ca.gradient(h_theta, x))
+    return BarrierExpressions(x, p, h_theta, grad, _conditions(system, h_theta, grad, gamma), net)
+
+
+def barrier_parameters(barrier: Barrier) -> np.ndarray:
+    """The parameter vector p that goes with ``barrier_expressions(barrier, parametric=True)``."""
+    if isinstance(barrier, NeuralBarrier):
+        return flatten_weights(barrier.weights())
+    return np.zeros(0)
+
+
+def barrier_function(barrier: Barrier) -> ca.Function:
+    """Function x -> (h_theta, grad h_theta, c_v) with the weights baked in as constants."""
+    ex = barrier_expressions(barrier)
+    return ca.Function("barrier", [ex.x], [ex.h_theta, ex.grad, ex.c_v], ["x"], ["h_theta", "grad", "c_v"])
+
+
+def structure_key(barrier: Barrier) -> tuple | None:
+    """What a parametric export depends on besides the weights (equal keys share one solver); None: do not share."""
+    system = barrier.system
+    base = (system.fingerprint, float(barrier.alpha.gamma))
+    if isinstance(barrier, NeuralBarrier):
+        return base + (
+            "neural",
+            barrier.activation,
+            barrier.periodic,
+            tuple(weight_shapes(barrier)),
+            tuple(barrier.center.tolist()),
+            tuple(barrier.scale.tolist()),
+        )
+    # An analytic barrier has no weights to swap; its printed form may round constants, so never share.
+    return None
+
+
+def evaluate_export(barrier: Barrier, x: np.ndarray) -> dict[str, np.ndarray]:
+    """Evaluate the fixed-weight export at points x (N, n): h_theta (N,), grad (N, n), c_v (N, k), c (N,)."""
+    x = np.asarray(x, dtype=float).reshape(-1, barrier.system.n)
+    fn = barrier_function(barrier)
+    h, g, cv = fn.map(len(x))(x.T)
+    out = {"h_theta": np.asarray(h).ravel(), "grad": np.asarray(g).T, "c_v": np.asarray(cv).T}
+    out["c"] = out["c_v"].max(axis=1)
+    return out
