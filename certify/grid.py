@@ -294,5 +294,5 @@ def grid_check(
     artifacts: dict = {"seed_points": worst_pts}
     if axes is not None and len(axes) == 2:
         shape = (len(axes[0]), len(axes[1]))
-        artifacts.update({"axes": axes, "h_theta": h_theta.reshape(shape), "c": c.reshape(shape), "h": ev["h"].reshape(shape)})
+        artifacts.update({"indexing": "ij", "axes": axes, "h_theta": h_theta.reshape(shape), "c": c.reshape(shape), "h": ev["h"].reshape(shape)})
     return CheckResult("grid", status, summary, time.perf_counter() - t0, figures, counterexamples, artifacts)

@@ -1,0 +1,383 @@
+"""The certification run: grid, NLP, proof or statistical check, and the verdict.
+
+The verdict never says more than was shown:
+
+* any counterexample re-checked with the barrier's own float64 evaluation -> ``refuted`` (exit 1);
+* interval proof of the condition and of the edge rule both passed -> ``certified``, level ``sound`` (exit 0);
+* otherwise, the statistical check passed and the user accepts it -> ``certified``, level ``statistical`` (exit 0);
+* otherwise ``inconclusive`` (exit 3).
+
+A check that raises is recorded with status ``error`` and can only make the verdict
+inconclusive; it never counts as passed.
+"""
+
+from __future__ import annotations
+
+import math
+import platform
+import time
+import traceback
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from typing import Any, Callable
+
+import numpy as np
+
+from certify.export import Barrier
+from certify.results import CheckResult, Counterexample
+from pcbf_verify.barrier import AnalyticBarrier, NeuralBarrier
+from pcbf_verify.errors import InputError
+
+PROOF_MAX_DIM = 4
+CONDITION = "c(x) = max over vertices v of U of grad h_theta(x) . (f(x) + g(x) v) + alpha(h_theta(x))"
+
+
+@dataclass
+class CertifyOptions:
+    """Budgets and the acceptance rule of one certification run."""
+
+    margin: float = 0.0
+    grid: int = 1000
+    starts: int = 100
+    proof_max_boxes: int = 2_000_000
+    proof_max_seconds: float = 60.0
+    accept_statistical: bool = False
+    statistical_samples: int = 100_000
+    beta: float = 1e-6
+    seed: int = 0
+
+    def validate(self) -> None:
+        """Raise InputError with one line for an option a run cannot use."""
+        if not (isinstance(self.margin, (int, float)) and math.isfinite(self.margin) and self.margin >= 0):
+            raise InputError(f"margin must be a finite number >= 0, got {self.margin!r}")
+        if int(self.grid) < 2:
+            raise InputError(f"grid resolution must be >= 2, got {self.grid!r}")
+        if int(self.starts) < 0:
+            raise InputError(f"NLP starts must be >= 0, got {self.starts!r}")
+        if int(self.proof_max_boxes) < 1 or not (self.proof_max_seconds > 0):
+            raise InputError("the proof budget needs max boxes >= 1 and max seconds > 0")
+        if int(self.statistical_samples) < 1:
+            raise InputError(f"statistical samples must be >= 1, got {self.statistical_samples!r}")
+        if not (0 < self.beta < 1):
+            raise InputError(f"beta must lie in (0, 1), got {self.beta!r}")
+
+
+@dataclass
+class Certification:
+    """The outcome of a run: every check, the verdict, its level and exit code."""
+
+    barrier: Barrier
+    options: CertifyOptions
+    checks: list[CheckResult]
+    verdict: str
+    level: str | None
+    exit_code: int
+    counterexamples: list[Counterexample]
+    timings: dict[str, float]
+    model_info: dict | None = None
+    created: str = field(default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
+
+    def check(self, name: str) -> CheckResult | None:
+        """The check of that name, if it ran."""
+        return next((c for c in self.checks if c.name == name), None)
+
+    @property
+    def artifacts(self) -> dict[str, dict]:
+        """Each check's arrays for figures, by check name (never serialized)."""
+        return {c.name: c.artifacts for c in self.checks}
+
+    def to_dict(self) -> dict:
+        """The certificate dictionary (schema pcbf-verify-certificate, version 1), JSON-able."""
+        system = self.barrier.system
+        margin = float(self.options.margin)
+        return _json_safe(
+            {
+                "schema": "pcbf-verify-certificate",
+                "schema_version": 1,
+                "verdict": self.verdict,
+                "level": self.level,
+                "exit_code": self.exit_code,
+                "claim": {
+                    "text": claim_text(self.barrier, margin),
+                    "margin": margin,
+                    "level_set": 0.0,
+                    "alpha": self.barrier.alpha.to_dict(),
+                    "condition": CONDITION,
+                    "domain": {
+                        "state_lo": system.lo.tolist(),
+                        "state_hi": system.hi.tolist(),
+                        "periodic": [bool(p) for p in system.periodic],
+                    },
+                },
+                "model": self._model(),
+                "system": {
+                    "ref": system.reference,
+                    "name": system.name,
+                    "params": dict(system.params),
+                    "fingerprint": system.fingerprint,
+                    "state_names": list(system.state_names),
+                    "input_names": list(system.input_names),
+                    "vertices": np.asarray(system.inputs.vertices, dtype=float).tolist(),
+                    "safe_set": system.safe_set or "",
+                    "kernel_description": system.kernel_description or None,
+                },
+                "checks": [c.to_dict() for c in self.checks],
+                "counterexamples": [c.to_dict() for c in self.counterexamples],
+                "coverage": self._coverage(),
+                "statistical": self._statistical(),
+                "timings": {k: max(0.0, float(v)) for k, v in self.timings.items()},
+                "seeds": {"seed": int(self.options.seed)},
+                "versions": versions(),
+                "created": self.created,
+            }
+        )
+
+    def _model(self) -> dict:
+        info = dict(self.model_info or {})
+        kind = "neural" if isinstance(self.barrier, NeuralBarrier) else "analytic"
+        architecture = info.get("architecture")
+        if architecture is None:
+            architecture = architecture_of(self.barrier)
+        model = {"path": info.get("path"), "sha256": info.get("sha256"), "kind": kind, "architecture": architecture}
+        if info.get("training") is not None:
+            model["training"] = info["training"]
+        return model
+
+    def _coverage(self) -> dict | None:
+        grid = self.check("grid")
+        if grid is None or grid.figures.get("layout") != "grid" or len(self.barrier.system.lo) != 2:
+            return None
+        f = grid.figures
+        return {
+            "area_C": f.get("area_C"),
+            "area_S": f.get("area_S"),
+            "kernel_area": f.get("kernel_area"),
+            "coverage": f.get("coverage"),
+            "leak": f.get("leak"),
+        }
+
+    def _statistical(self) -> dict | None:
+        stat = self.check("statistical")
+        # The bound exists only when no sample violated; otherwise there is nothing to state.
+        if stat is None or stat.status != "passed" or stat.figures.get("violation_bound") is None:
+            return None
+        return {"samples": int(stat.figures["samples"]), "beta": float(stat.figures["beta"]), "violation_bound": float(stat.figures["violation_bound"])}
+
+
+def claim_text(barrier: Barrier, margin: float) -> str:
+    """The claim a certificate makes, in words."""
+    system = barrier.system
+    edge = [n for n, p in zip(system.state_names, system.periodic) if not p]
+    text = (
+        f"For every state x in X = [{', '.join(f'{a:g}' for a in system.lo)}] x [{', '.join(f'{b:g}' for b in system.hi)}] "
+        f"(componentwise box) with h_theta(x) >= 0: max over the {len(system.inputs.vertices)} vertices v of U of "
+        f"grad h_theta(x) . (f(x) + g(x) v) + {barrier.alpha.gamma:g} h_theta(x) >= {margin:g}"
+    )
+    if edge:
+        text += f"; and h_theta(x) < 0 on the faces of X along {', '.join(edge)}"
+    return text + "."
+
+
+def architecture_of(barrier: Barrier) -> dict:
+    """The barrier's architecture as plain types."""
+    if isinstance(barrier, NeuralBarrier):
+        return {
+            "features": barrier.feature_names(),
+            "periodic": list(barrier.periodic),
+            "in_features": int(barrier.in_features),
+            "hidden": list(barrier.hidden),
+            "activation": barrier.activation,
+        }
+    if isinstance(barrier, AnalyticBarrier):
+        return {"expression": str(barrier.expression), "name": barrier.name}
+    return {"type": type(barrier).__name__}
+
+
+def versions() -> dict[str, str | None]:
+    """Versions of the libraries a certificate depends on."""
+    import casadi
+    import torch
+
+    import pcbf_verify
+
+    return {
+        "pcbf_verify": pcbf_verify.__version__,
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "torch": torch.__version__,
+        "casadi": casadi.__version__,
+    }
+
+
+def _json_safe(value: Any) -> Any:
+    """Plain JSON types, non-finite floats as None (JSON has no NaN)."""
+    if isinstance(value, dict):
+        return {str(k): _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return _json_safe(value.tolist())
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
+
+
+def _error_check(name: str, exc: BaseException, seconds: float) -> CheckResult:
+    """A check that raised: status error, with the exception's last line."""
+    line = f"{type(exc).__name__}: {exc}".splitlines()[0][:300]
+    tb = traceback.format_exception(type(exc), exc, exc.__traceback__)
+    return CheckResult(name, "error", f"the check raised {line}", seconds, {"traceback_tail": "".join(tb[-3:])[-2000:]})
+
+
+Progress = Callable[..., None]
+
+
+def _report(progress: Progress | None, stage: str, fraction: float) -> None:
+    """Tell the progress callback ``progress(stage, fraction)``; a broken callback never stops a run."""
+    if progress is None:
+        return
+    try:
+        progress(stage, fraction)
+    except Exception:  # progress display is cosmetic
+        pass
+
+
+def _stage_progress(progress: Progress | None, stage: str) -> Progress | None:
+    """A callback for a sub-check: ``(done, total)``, ``(fraction)`` or ``(stage, ...)`` all go to ``progress``."""
+    if progress is None:
+        return None
+
+    def forward(*args, **kwargs) -> None:
+        try:
+            if args and isinstance(args[0], str):
+                progress(*args, **kwargs)
+            else:
+                progress(stage, *args, **kwargs)
+        except Exception:
+            pass
+
+    return forward
+
+
+def _run(name: str, fn: Callable[[], CheckResult], progress: Progress | None) -> CheckResult:
+    """Run one check; an exception becomes an ``error`` result instead of ending the run."""
+    _report(progress, name, 0.0)
+    t0 = time.perf_counter()
+    try:
+        result = fn()
+    except (KeyboardInterrupt, InputError):
+        raise
+    except Exception as exc:  # a failing check must not take the others (or the report) with it
+        result = _error_check(name, exc, time.perf_counter() - t0)
+    _report(progress, name, 1.0)
+    return result
+
+
+def _load_prover():
+    """certify.prove's (prove, prove_edge), or None while the prover is not installed."""
+    try:
+        from certify.prove import prove, prove_edge
+    except ImportError:
+        return None
+    return prove, prove_edge
+
+
+def _recheck_all(barrier: Barrier, checks: list[CheckResult], margin: float) -> list[Counterexample]:
+    """Every reported counterexample, re-checked here with the barrier's own evaluation; duplicates dropped."""
+    from certify.falsify import distinct
+    from certify.grid import recheck
+
+    confirmed: list[Counterexample] = []
+    for check in checks:
+        if not check.counterexamples:
+            continue
+        pts = np.array([ce.x for ce in check.counterexamples], dtype=float)
+        again = recheck(barrier, pts, margin, check.name)
+        sources = {tuple(ce.x): ce.source for ce in check.counterexamples}
+        for ce in again:
+            ce.source = sources.get(tuple(ce.x), check.name)
+        confirmed += again
+    system = barrier.system
+    return distinct(confirmed, system.hi - system.lo)
+
+
+def certify_barrier(
+    barrier: Barrier,
+    options: CertifyOptions | None = None,
+    model_info: dict | None = None,
+    progress: Progress | None = None,
+) -> Certification:
+    """Run grid -> NLP -> proof (n <= 4) or statistical check and decide the verdict.
+
+    ``progress(stage, fraction)`` is called as each stage starts (0.0) and ends (1.0).
+    """
+    from certify.falsify import falsify
+    from certify.grid import grid_check
+    from certify.statistical import statistical_check
+
+    options = options or CertifyOptions()
+    options.validate()
+    margin = float(options.margin)
+    system = barrier.system
+    t_start = time.perf_counter()
+    checks: list[CheckResult] = []
+
+    grid = _run("grid", lambda: grid_check(barrier, margin=margin, resolution=int(options.grid), max_points=int(options.grid) ** 2, seed=options.seed), progress)
+    checks.append(grid)
+    seeds = grid.artifacts.get("seed_points")
+    checks.append(_run("nlp", lambda: falsify(barrier, margin=margin, starts=int(options.starts), seed_points=seeds, seed=options.seed), progress))
+
+    refuted = bool(_recheck_all(barrier, checks, margin))
+    proof_passed = False
+    proof_ran = False
+    if not refuted:
+        prover = _load_prover() if system.n <= PROOF_MAX_DIM else None
+        if system.n > PROOF_MAX_DIM:
+            checks.append(CheckResult("proof", "skipped", f"interval proof is limited to n <= {PROOF_MAX_DIM} states (n = {system.n})", 0.0))
+        elif prover is None:
+            checks.append(CheckResult("proof", "skipped", "the interval prover (certify.prove) is not installed", 0.0))
+        else:
+            prove, prove_edge = prover
+            proof = _run(
+                "proof",
+                lambda: prove(barrier, margin=margin, level=0.0, max_boxes=int(options.proof_max_boxes), max_seconds=float(options.proof_max_seconds), progress=_stage_progress(progress, "proof")),
+                progress,
+            )
+            checks.append(proof)
+            proof_ran = proof.status != "skipped"
+            if proof.status != "failed":
+                edge = _run(
+                    "edge",
+                    lambda: prove_edge(barrier, level=0.0, max_boxes=int(options.proof_max_boxes), max_seconds=float(options.proof_max_seconds)),
+                    progress,
+                )
+                checks.append(edge)
+                proof_passed = proof.status == "passed" and edge.status == "passed"
+        refuted = bool(_recheck_all(barrier, checks, margin))
+        # The statistical check stands in where no proof ran, and where the user accepts it after an unfinished proof.
+        if not refuted and not proof_passed and (not proof_ran or options.accept_statistical):
+            checks.append(
+                _run(
+                    "statistical",
+                    lambda: statistical_check(barrier, margin=margin, samples=int(options.statistical_samples), beta=float(options.beta), seed=options.seed),
+                    progress,
+                )
+            )
+
+    counterexamples = _recheck_all(barrier, checks, margin)
+    if counterexamples:
+        verdict, level, exit_code = "refuted", None, 1
+    elif proof_passed:
+        verdict, level, exit_code = "certified", "sound", 0
+    elif options.accept_statistical and any(c.name == "statistical" and c.status == "passed" for c in checks):
+        verdict, level, exit_code = "certified", "statistical", 0
+    else:
+        verdict, level, exit_code = "inconclusive", None, 3
+    timings = {"total": time.perf_counter() - t_start}
+    for c in checks:
+        timings[c.name] = float(c.seconds)
+    return Certification(barrier, options, checks, verdict, level, exit_code, counterexamples, timings, model_info)
