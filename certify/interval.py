@@ -1,0 +1,877 @@
+"""Rigorous vectorized interval arithmetic and interval bounds of a barrier and its condition.
+
+Intervals are pairs of float64 arrays ``(lo, hi)``.  Every operation rounds outward:
+the basic operations (+ - * / sqrt) are correctly rounded by IEEE 754, so one
+``nextafter`` step away from the result covers the true value; transcendental
+functions are widened by several ulps (plus a tiny absolute slack) to cover libm
+error.  A NaN anywhere (a domain error, inf - inf, 0 * inf) becomes an unbounded
+side, so nothing is ever claimed from an undefined value.
+
+The network is bounded in matrix form, layer by layer, on K boxes at once: value,
+Jacobian and Hessian w.r.t. x as midpoint-radius products with a rigorous bound of
+the floating-point error of the product.  The system's f, g, h and their
+derivatives are bounded by walking their CasADi graphs with ``IntervalBackend``.
+A mean-value (first-order Taylor) form, intersected with the natural form,
+tightens small boxes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from pcbf_verify.graph import Program
+
+_INF = np.inf
+_U = 2.0**-53  # unit roundoff of float64
+_TINY = 2.0**-1021  # covers underflow of a product or a sum of a few terms
+_ULPS = 8  # widening of transcendental results, in ulps
+_ABS_TRIG = 1e-17  # absolute slack for sin/cos/tan near their zeros
+
+
+# ---------------------------------------------------------------- rounding helpers
+
+
+def _fix(lo: np.ndarray, hi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Return (lo, hi) with NaN sides made unbounded."""
+    lo = np.where(np.isnan(lo), -_INF, lo)
+    hi = np.where(np.isnan(hi), _INF, hi)
+    return lo, hi
+
+
+_EPS = 2.0**-52
+_DENORM = 2.0**-1074
+
+
+def down(x: np.ndarray) -> np.ndarray:
+    """Return a float at least one ulp below x (x - |x| 2^-52 - 2^-1074, cheaper than nextafter).
+
+    |x| 2^-52 >= ulp(x), so the exact difference is at or below the float x - ulp(x) and
+    rounding to nearest (monotone) cannot bring it back above; -inf and NaN become NaN or -inf.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        return x - (np.abs(x) * _EPS + _DENORM)
+
+
+def up(x: np.ndarray) -> np.ndarray:
+    """Return a float at least one ulp above x (mirror of ``down``)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return x + (np.abs(x) * _EPS + _DENORM)
+
+
+def _wdown(x: np.ndarray, ulps: int = _ULPS, absolute: float = 0.0) -> np.ndarray:
+    """Return x moved down by ``ulps`` ulps and ``absolute`` (for libm results)."""
+    with np.errstate(invalid="ignore"):
+        return down(x - ulps * np.spacing(np.abs(x)) - absolute - _TINY)
+
+
+def _wup(x: np.ndarray, ulps: int = _ULPS, absolute: float = 0.0) -> np.ndarray:
+    """Return x moved up by ``ulps`` ulps and ``absolute`` (for libm results)."""
+    with np.errstate(invalid="ignore"):
+        return up(x + ulps * np.spacing(np.abs(x)) + absolute + _TINY)
+
+
+class Interval:
+    """A batch of intervals [lo, hi] (arrays of one shape, broadcastable)."""
+
+    __slots__ = ("lo", "hi")
+
+    def __init__(self, lo, hi=None):
+        lo = np.asarray(lo, dtype=float)
+        hi = lo if hi is None else np.asarray(hi, dtype=float)
+        self.lo, self.hi = _fix(lo, hi)
+
+    def __repr__(self) -> str:
+        return f"Interval(lo={self.lo!r}, hi={self.hi!r})"
+
+    @property
+    def shape(self) -> tuple[int, ...]:
+        return np.broadcast_shapes(self.lo.shape, self.hi.shape)
+
+    def width(self) -> np.ndarray:
+        """Return hi - lo (rounded up)."""
+        return up(self.hi - self.lo)
+
+    def contains(self, x: np.ndarray) -> np.ndarray:
+        """Return where lo <= x <= hi."""
+        return (self.lo <= x) & (x <= self.hi)
+
+    def __getitem__(self, key) -> "Interval":
+        return Interval(np.broadcast_to(self.lo, self.shape)[key], np.broadcast_to(self.hi, self.shape)[key])
+
+    def broadcast(self, shape: tuple[int, ...]) -> "Interval":
+        return Interval(np.broadcast_to(self.lo, shape), np.broadcast_to(self.hi, shape))
+
+    def __add__(self, o):
+        return add(self, _as_interval(o))
+
+    __radd__ = __add__
+
+    def __sub__(self, o):
+        return sub(self, _as_interval(o))
+
+    def __rsub__(self, o):
+        return sub(_as_interval(o), self)
+
+    def __mul__(self, o):
+        return mul(self, _as_interval(o))
+
+    __rmul__ = __mul__
+
+    def __neg__(self):
+        return neg(self)
+
+
+def _as_interval(a) -> Interval:
+    return a if isinstance(a, Interval) else Interval(a)
+
+
+def intersect(a: Interval, b: Interval) -> Interval:
+    """Return the intersection of two enclosures of the same quantity."""
+    return Interval(np.maximum(a.lo, b.lo), np.minimum(a.hi, b.hi))
+
+
+def hull(a: Interval, b: Interval) -> Interval:
+    """Return the smallest interval containing both."""
+    return Interval(np.minimum(a.lo, b.lo), np.maximum(a.hi, b.hi))
+
+
+def _unbounded_where(mask: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> Interval:
+    return Interval(np.where(mask, -_INF, lo), np.where(mask, _INF, hi))
+
+
+# ---------------------------------------------------------------- elementary operations
+
+
+def neg(a: Interval) -> Interval:
+    """Return -a (exact)."""
+    return Interval(-a.hi, -a.lo)
+
+
+def add(a: Interval, b: Interval) -> Interval:
+    """Return a + b, rounded outward."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return Interval(down(a.lo + b.lo), up(a.hi + b.hi))
+
+
+def sub(a: Interval, b: Interval) -> Interval:
+    """Return a - b, rounded outward."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        return Interval(down(a.lo - b.hi), up(a.hi - b.lo))
+
+
+def mul(a: Interval, b: Interval) -> Interval:
+    """Return a * b, rounded outward; 0 * inf makes the result unbounded (never a claim)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        p1, p2, p3, p4 = a.lo * b.lo, a.lo * b.hi, a.hi * b.lo, a.hi * b.hi
+        # np.minimum propagates NaN, which _fix turns into an unbounded side.
+        lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
+        hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
+        return Interval(down(lo), up(hi))
+
+
+def scale(a: Interval, k: float) -> Interval:
+    """Return k * a for a float constant k, rounded outward."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        if k >= 0:
+            return Interval(down(a.lo * k), up(a.hi * k))
+        return Interval(down(a.hi * k), up(a.lo * k))
+
+
+def twice(a: Interval) -> Interval:
+    """Return 2a (exact up to overflow, which gives inf)."""
+    with np.errstate(over="ignore"):
+        return Interval(2.0 * a.lo, 2.0 * a.hi)
+
+
+def sq(a: Interval) -> Interval:
+    """Return a^2 with the minimum 0 when a contains 0."""
+    with np.errstate(over="ignore", invalid="ignore"):
+        l2, h2 = a.lo * a.lo, a.hi * a.hi
+        lo = np.where(a.lo >= 0, l2, np.where(a.hi <= 0, h2, 0.0))
+        hi = np.maximum(l2, h2)
+        return Interval(np.maximum(down(lo), 0.0), up(hi))
+
+
+def fabs(a: Interval) -> Interval:
+    """Return |a| (exact)."""
+    lo = np.where(a.lo >= 0, a.lo, np.where(a.hi <= 0, -a.hi, 0.0))
+    hi = np.maximum(np.abs(a.lo), np.abs(a.hi))
+    return Interval(lo, hi)
+
+
+def inv(a: Interval) -> Interval:
+    """Return 1/a; unbounded when a contains 0."""
+    zero = (a.lo <= 0) & (a.hi >= 0)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        lo, hi = down(1.0 / a.hi), up(1.0 / a.lo)
+    return _unbounded_where(zero, lo, hi)
+
+
+def div(a: Interval, b: Interval) -> Interval:
+    """Return a / b, rounded outward; unbounded when b contains 0."""
+    zero = (b.lo <= 0) & (b.hi >= 0)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        q1, q2, q3, q4 = a.lo / b.lo, a.lo / b.hi, a.hi / b.lo, a.hi / b.hi
+        lo = np.minimum(np.minimum(q1, q2), np.minimum(q3, q4))
+        hi = np.maximum(np.maximum(q1, q2), np.maximum(q3, q4))
+    return _unbounded_where(zero, down(lo), up(hi))
+
+
+def fmin(a: Interval, b: Interval) -> Interval:
+    """Return min(a, b) (exact)."""
+    return Interval(np.minimum(a.lo, b.lo), np.minimum(a.hi, b.hi))
+
+
+def fmax(a: Interval, b: Interval) -> Interval:
+    """Return max(a, b) (exact)."""
+    return Interval(np.maximum(a.lo, b.lo), np.maximum(a.hi, b.hi))
+
+
+def sqrt(a: Interval) -> Interval:
+    """Return sqrt(a); unbounded where a reaches below 0 (a domain error)."""
+    bad = a.lo < 0
+    with np.errstate(invalid="ignore"):
+        lo = np.maximum(down(np.sqrt(np.maximum(a.lo, 0.0))), 0.0)
+        hi = up(np.sqrt(a.hi))
+    return _unbounded_where(bad, lo, hi)
+
+
+def _monotone(fn, a: Interval, clip_lo: float = -_INF, clip_hi: float = _INF) -> Interval:
+    """Return an increasing libm function applied to the ends, widened, clipped to its range."""
+    with np.errstate(all="ignore"):
+        lo = np.maximum(_wdown(fn(a.lo)), clip_lo)
+        hi = np.minimum(_wup(fn(a.hi)), clip_hi)
+    return Interval(lo, hi)
+
+
+def exp(a: Interval) -> Interval:
+    """Return exp(a)."""
+    return _monotone(np.exp, a, 0.0)
+
+
+def expm1(a: Interval) -> Interval:
+    """Return exp(a) - 1."""
+    return _monotone(np.expm1, a, -1.0)
+
+
+def tanh(a: Interval) -> Interval:
+    """Return tanh(a)."""
+    return _monotone(np.tanh, a, -1.0, 1.0)
+
+
+def log(a: Interval) -> Interval:
+    """Return log(a); unbounded where a reaches below 0, -inf below at 0."""
+    bad = a.lo < 0
+    out = _monotone(np.log, Interval(np.maximum(a.lo, 0.0), a.hi))
+    return _unbounded_where(bad, out.lo, out.hi)
+
+
+def log1p(a: Interval) -> Interval:
+    """Return log(1 + a); unbounded where a reaches below -1."""
+    bad = a.lo < -1
+    out = _monotone(np.log1p, Interval(np.maximum(a.lo, -1.0), a.hi))
+    return _unbounded_where(bad, out.lo, out.hi)
+
+
+def _hits(lo: np.ndarray, hi: np.ndarray, phase: float, period: float) -> np.ndarray:
+    """Return where [lo, hi] may contain phase + k*period for an integer k (conservative)."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        a = (lo - phase) / period
+        b = (hi - phase) / period
+        # The tolerance covers the rounding of pi and of the divisions; a false "maybe" only widens.
+        tol = 1e-9 + 1e-14 * np.maximum(np.abs(a), np.abs(b))
+        hit = np.floor(b + tol) >= np.ceil(a - tol)
+    return hit | ~np.isfinite(a) | ~np.isfinite(b) | (np.abs(a) > 1e6) | (np.abs(b) > 1e6)
+
+
+def _trig(fn, a: Interval, max_phase: float, min_phase: float) -> Interval:
+    with np.errstate(invalid="ignore"):
+        fl, fh = fn(a.lo), fn(a.hi)
+    lo = _wdown(np.minimum(fl, fh), absolute=_ABS_TRIG)
+    hi = _wup(np.maximum(fl, fh), absolute=_ABS_TRIG)
+    hi = np.where(_hits(a.lo, a.hi, max_phase, 2 * np.pi), 1.0, hi)
+    lo = np.where(_hits(a.lo, a.hi, min_phase, 2 * np.pi), -1.0, lo)
+    wide = ~(a.hi - a.lo < 2 * np.pi)
+    return Interval(np.where(wide, -1.0, np.maximum(lo, -1.0)), np.where(wide, 1.0, np.minimum(hi, 1.0)))
+
+
+def sin(a: Interval) -> Interval:
+    """Return sin(a) with its extrema at pi/2 + 2k pi (max) and -pi/2 + 2k pi (min)."""
+    return _trig(np.sin, a, np.pi / 2, -np.pi / 2)
+
+
+def cos(a: Interval) -> Interval:
+    """Return cos(a) with its extrema at 2k pi (max) and pi + 2k pi (min)."""
+    return _trig(np.cos, a, 0.0, np.pi)
+
+
+def tan(a: Interval) -> Interval:
+    """Return tan(a); unbounded when a may contain a pole pi/2 + k pi."""
+    pole = _hits(a.lo, a.hi, np.pi / 2, np.pi) | ~(a.hi - a.lo < np.pi)
+    with np.errstate(invalid="ignore"):
+        lo = _wdown(np.tan(a.lo), absolute=_ABS_TRIG)
+        hi = _wup(np.tan(a.hi), absolute=_ABS_TRIG)
+    return _unbounded_where(pole, lo, hi)
+
+
+def _int_power(a: Interval, p: int) -> Interval:
+    """Return a^p for an integer p (exact monotonicity cases, widened libm pow)."""
+    if p == 0:
+        return Interval(np.ones_like(a.lo + a.hi))
+    if p == 1:
+        return a
+    if p == 2:
+        return sq(a)
+    if p < 0:
+        return inv(_int_power(a, -p))
+    with np.errstate(all="ignore"):
+        if p % 2 == 1:  # odd: increasing
+            return Interval(_wdown(np.power(a.lo, p)), _wup(np.power(a.hi, p)))
+        m = fabs(a)  # even: increasing in |a|
+        return Interval(np.maximum(_wdown(np.power(m.lo, p)), 0.0), _wup(np.power(m.hi, p)))
+
+
+def constpow(a: Interval, p: float) -> Interval:
+    """Return a^p for a constant p; a non-integer p needs a >= 0, else unbounded."""
+    if not np.isfinite(p):
+        return Interval(np.full(a.shape, -_INF), np.full(a.shape, _INF))
+    if float(p).is_integer() and abs(p) < 2**31:
+        return _int_power(a, int(p))
+    bad = a.lo < 0
+    base = Interval(np.maximum(a.lo, 0.0), a.hi)
+    with np.errstate(all="ignore"):
+        if p > 0:
+            lo, hi = np.maximum(_wdown(np.power(base.lo, p)), 0.0), _wup(np.power(base.hi, p))
+        else:
+            lo, hi = np.maximum(_wdown(np.power(base.hi, p)), 0.0), _wup(np.power(base.lo, p))
+    return _unbounded_where(bad, lo, hi)
+
+
+def power(a: Interval, b: Interval) -> Interval:
+    """Return a^b = exp(b log a) for a > 0; unbounded where a may be <= 0."""
+    out = exp(mul(b, log(a)))
+    return _unbounded_where(a.lo <= 0, out.lo, out.hi)
+
+
+_UNARY = {
+    "neg": neg,
+    "sq": sq,
+    "twice": twice,
+    "sqrt": sqrt,
+    "sin": sin,
+    "cos": cos,
+    "tan": tan,
+    "exp": exp,
+    "log": log,
+    "tanh": tanh,
+    "fabs": fabs,
+    "inv": inv,
+    "log1p": log1p,
+    "expm1": expm1,
+    "assign": lambda a: a,
+}
+
+
+_DOMAIN_OPS = {"sqrt", "log", "log1p", "inv", "tan", "div", "pow", "constpow"}
+
+
+class IntervalBackend:
+    """Interval arithmetic for ``Program.run``: every CasADi op in graph.UNARY_OPS/BINARY_OPS.
+
+    ``invalid`` marks the boxes where an op with a restricted domain (sqrt, log, 1/x, tan,
+    pow, ...) returned an unbounded side: the expression may be undefined there, so
+    ``program_bounds`` makes every output of those boxes unbounded (never a claim, even
+    if a later bounded op such as sin would hide it).
+    """
+
+    def __init__(self):
+        self.invalid: np.ndarray | None = None
+
+    def _check(self, name: str, out: Interval) -> Interval:
+        if name in _DOMAIN_OPS:
+            bad = np.isneginf(out.lo) | np.isposinf(out.hi)
+            if np.any(bad):
+                self.invalid = bad if self.invalid is None else (self.invalid | bad)
+        return out
+
+    def const(self, value: float, batch: int) -> Interval:
+        return Interval(np.float64(value))
+
+    def unary(self, name: str, a: Interval) -> Interval:
+        return self._check(name, _UNARY[name](a))
+
+    def binary(self, name: str, a: Interval, b: Interval, b_const: float | None) -> Interval:
+        return self._check(name, self._binary(name, a, b, b_const))
+
+    def _binary(self, name: str, a: Interval, b: Interval, b_const: float | None) -> Interval:
+        if name == "add":
+            return add(a, b)
+        if name == "sub":
+            return sub(a, b)
+        if name == "mul":
+            return mul(a, b)
+        if name == "div":
+            return div(a, b)
+        if name == "fmin":
+            return fmin(a, b)
+        if name == "fmax":
+            return fmax(a, b)
+        if name in ("constpow", "pow"):
+            if b_const is not None:
+                return constpow(a, b_const)
+            # An exponent that is a degenerate integer interval is a plain power.
+            bl, bh = np.broadcast_arrays(b.lo, b.hi)
+            if bl.size and np.all(bl == bh) and np.all(bl == bl.flat[0]) and float(bl.flat[0]).is_integer():
+                return constpow(a, float(bl.flat[0]))
+            return power(a, b)
+        raise KeyError(f"unknown binary operation '{name}'")
+
+
+def program_bounds(program: Program, lo: np.ndarray, hi: np.ndarray) -> list[Interval]:
+    """Return interval enclosures of every output of a one-input program over boxes (K, n).
+
+    Each output comes back dense with shape (K, rows, cols).
+    """
+    lo = np.atleast_2d(np.asarray(lo, dtype=float))
+    hi = np.atleast_2d(np.asarray(hi, dtype=float))
+    batch = lo.shape[0]
+    inputs = [[Interval(lo[:, j], hi[:, j]) for j in range(lo.shape[1])]]
+    backend = IntervalBackend()
+    outs = program.run(backend, inputs, batch)
+    invalid = None if backend.invalid is None else np.broadcast_to(backend.invalid, (batch,))
+    result = []
+    for (rows, cols), values in zip(program.out_shapes, outs):
+        if not values:
+            result.append(Interval(np.zeros((batch, rows, cols))))
+            continue
+        ls = np.stack([np.broadcast_to(v.lo, (batch,)) for v in values], axis=1)
+        hs = np.stack([np.broadcast_to(v.hi, (batch,)) for v in values], axis=1)
+        if invalid is not None:
+            ls = np.where(invalid[:, None], -_INF, ls)
+            hs = np.where(invalid[:, None], _INF, hs)
+        result.append(
+            Interval(ls.reshape(batch, cols, rows).transpose(0, 2, 1), hs.reshape(batch, cols, rows).transpose(0, 2, 1))
+        )
+    return result
+
+
+def isum(a: Interval, axis: int) -> Interval:
+    """Return the sum along an axis with a rigorous bound of the summation error."""
+    n = np.broadcast_to(a.lo, a.shape).shape[axis]
+    g = (n + 1) * 2 * _U
+    with np.errstate(invalid="ignore", over="ignore"):
+        lo = np.sum(np.broadcast_to(a.lo, a.shape), axis=axis)
+        hi = np.sum(np.broadcast_to(a.hi, a.shape), axis=axis)
+        elo = g * np.sum(np.abs(np.broadcast_to(a.lo, a.shape)), axis=axis) + n * _TINY
+        ehi = g * np.sum(np.abs(np.broadcast_to(a.hi, a.shape)), axis=axis) + n * _TINY
+        return Interval(down(lo - up(elo)), up(hi + up(ehi)))
+
+
+def idot(a: Interval, b: Interval, axis: int = -1) -> Interval:
+    """Return sum(a * b) along an axis."""
+    return isum(mul(a, b), axis)
+
+
+# ---------------------------------------------------------------- system graphs
+
+
+_SMOOTH_BREAKERS = {ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX}
+_SYSTEM_PROGRAMS: dict[int, tuple[Any, dict]] = {}
+
+
+def _has_nonsmooth(fn: ca.Function) -> bool:
+    return any(fn.instruction_id(k) in _SMOOTH_BREAKERS for k in range(fn.n_instructions()))
+
+
+def _system_programs(system) -> dict:
+    """Return the system's interval programs per derivative order (cached per system)."""
+    key = id(system)
+    hit = _SYSTEM_PROGRAMS.get(key)
+    if hit is not None and hit[0] is system:
+        return hit[1]
+    x = system.x
+    V = system.inputs.vertices
+    F = [ca.densify(system.f + ca.mtimes(system.g, ca.DM(v.reshape(-1, 1)))) for v in V]
+    h = ca.densify(system.h)
+    gh = system.grad_h
+    progs: dict[str, Any] = {}
+    progs[0] = Program(ca.Function("sys0", [x], [h]))
+    progs[1] = Program(ca.Function("sys1", [x], [h, gh, ca.horzcat(*F)]))
+    try:
+        hess = ca.densify(ca.jacobian(gh, x))
+        JF = [ca.densify(ca.jacobian(Fv, x)) for Fv in F]
+        fn2 = ca.Function("sys2", [x], [h, gh, ca.horzcat(*F), hess, ca.vertcat(*JF)])
+        progs[2] = None if _has_nonsmooth(system.function) else Program(fn2)
+    except Exception:  # an op without an interval derivative: the natural form still works
+        progs[2] = None
+    _SYSTEM_PROGRAMS[key] = (system, progs)
+    return progs
+
+
+def system_bounds(system, lo: np.ndarray, hi: np.ndarray, order: int = 1) -> dict[str, Interval]:
+    """Return enclosures over boxes (K, n): h (K,), and by order grad_h (K,n), F (K,k,n) = f + g v
+    per vertex, hess_h (K,n,n), JF (K,k,n,n) = dF_v/dx."""
+    progs = _system_programs(system)
+    if order >= 2 and progs[2] is None:
+        raise ValueError("the system uses non-smooth operations; no second-order bounds")
+    outs = program_bounds(progs[min(order, 2)], lo, hi)
+    K, n = np.atleast_2d(lo).shape
+    k = system.inputs.vertices.shape[0]
+    res = {"h": outs[0][:, 0, 0]}
+    if order >= 1:
+        res["grad_h"] = outs[1][:, :, 0]
+        F = outs[2]  # (K, n, k)
+        res["F"] = Interval(F.lo.transpose(0, 2, 1), F.hi.transpose(0, 2, 1))
+    if order >= 2:
+        res["hess_h"] = outs[3]
+        J = outs[4]  # (K, k*n, n)
+        res["JF"] = Interval(J.lo.reshape(K, k, n, n), J.hi.reshape(K, k, n, n))
+    return res
+
+
+def fgh_bounds(system, lo: np.ndarray, hi: np.ndarray) -> dict[str, Interval]:
+    """Return enclosures of the system's f (K,n), g (K,n,m), h (K,), grad_h (K,n) over boxes."""
+    f, g, h, gh = program_bounds(system.program, lo, hi)
+    return {"f": f[:, :, 0], "g": g, "h": h[:, 0, 0], "grad_h": gh[:, :, 0]}
+
+
+# ---------------------------------------------------------------- the network in matrix form
+
+
+def _linear(X: Interval, W: np.ndarray, b: np.ndarray | None = None) -> Interval:
+    """Return X @ W.T (+ b) over the last axis: midpoint-radius with a rigorous rounding term."""
+    d = W.shape[1]
+    g = (d + 8) * 2 * _U
+    absW = np.abs(W)
+    with np.errstate(invalid="ignore", over="ignore"):
+        c = 0.5 * (X.lo + X.hi)
+        r = np.maximum(up(X.hi - c), up(c - X.lo))
+        mid = c @ W.T
+        mag = np.abs(c) @ absW.T
+        if b is not None:
+            mid = mid + b
+            mag = mag + np.abs(b)
+        # |fl(W c + b) - (W c + b)| <= gamma_{d+1} (|W||c| + |b|); the radius product is
+        # rounded too, and so are mid -+ rad (error <= u (|mid| + rad) <= u (mag + rad)(1 + g)):
+        # g = (d + 8) 2u covers all of them with room, so no extra rounding step is needed.
+        rad = (r @ absW.T + g * mag) * (1 + g) + (d + 2) * _TINY
+        return Interval(mid - rad, mid + rad)
+
+
+_SILU_XMIN = -1.2784645427610738  # argmin of silu (silu' = 0)
+_SILU_MIN = -0.2784645427610738  # min of silu
+_SILU_D_XMAX = 2.399357280515548  # argmax of silu'; argmin is its negative
+_SILU_D_MAX = 1.099839320128867  # max of silu'; min of silu' is 1 - max
+_CRIT_TOL = 1e-9  # a critical point is "inside" a box unless it is this far out
+
+
+def _sigmoid(y: np.ndarray) -> np.ndarray:
+    with np.errstate(over="ignore"):
+        return np.where(y >= 0, 1.0 / (1.0 + np.exp(-np.abs(y))), np.exp(-np.abs(y)) / (1.0 + np.exp(-np.abs(y))))
+
+
+def _widen_value(v: np.ndarray, y: np.ndarray) -> Interval:
+    """Enclose a float formula of several libm calls: relative ulps plus an absolute term ~ |y| u."""
+    slack = 64 * _U * (1.0 + np.abs(y))
+    with np.errstate(invalid="ignore"):
+        return Interval(_wdown(v, 16, 0.0) - slack, _wup(v, 16, 0.0) + slack)
+
+
+def _sigmoid_interval(Y: Interval) -> Interval:
+    return Interval(np.maximum(_wdown(_sigmoid(Y.lo), 16), 0.0), np.minimum(_wup(_sigmoid(Y.hi), 16), 1.0))
+
+
+def _piecewise(Y: Interval, fn, crit_max: list[tuple[float, float]], crit_min: list[tuple[float, float]]) -> Interval:
+    """Enclose fn over Y from its ends and its critical values (x_c, value) that Y may contain."""
+    with np.errstate(all="ignore"):
+        a = _widen_value(fn(Y.lo), Y.lo)
+        b = _widen_value(fn(Y.hi), Y.hi)
+    lo, hi = np.minimum(a.lo, b.lo), np.maximum(a.hi, b.hi)
+    for xc, val in crit_max:
+        inside = (Y.lo <= xc + _CRIT_TOL) & (Y.hi >= xc - _CRIT_TOL)
+        hi = np.where(inside, np.maximum(hi, val + 1e-12), hi)
+    for xc, val in crit_min:
+        inside = (Y.lo <= xc + _CRIT_TOL) & (Y.hi >= xc - _CRIT_TOL)
+        lo = np.where(inside, np.minimum(lo, val - 1e-12), lo)
+    return Interval(lo, hi)
+
+
+def _silu(y):
+    return y * _sigmoid(y)
+
+
+def _silu_d(y):
+    s = _sigmoid(y)
+    return s * (1.0 + y * (1.0 - s))
+
+
+def _softplus(y):
+    with np.errstate(over="ignore"):
+        return np.maximum(y, 0.0) + np.log1p(np.exp(-np.abs(y)))
+
+
+def activation_bounds(name: str, Y: Interval, order: int) -> list[Interval]:
+    """Return enclosures of sigma(Y), and by order sigma'(Y), sigma''(Y), for tanh/softplus/silu.
+
+    Softplus encloses both log(1 + e^y) and torch's version (y itself above 20).
+    """
+    if name == "tanh":
+        T = tanh(Y)
+        out = [T]
+        if order >= 1:
+            T2 = sq(T)
+            D1 = sub(Interval(1.0), T2)
+            out.append(Interval(np.maximum(D1.lo, 0.0), np.minimum(D1.hi, 1.0)))
+        if order >= 2:
+            # tanh'' = -2 t (1 - t^2); 2t^3 - 2t evaluated with intervals of t.
+            out.append(mul(scale(T, -2.0), out[1]))
+        return out
+    if name == "softplus":
+        with np.errstate(all="ignore"):
+            # torch returns y itself above 20 (below log(1 + e^y) by at most 2.1e-9): enclose both.
+            lo = _wdown(_softplus(Y.lo), 16)
+            lo = np.where(Y.hi > 20.0, np.minimum(lo, np.maximum(Y.lo, 20.0)), lo)
+            hi = _wup(_softplus(Y.hi), 16)
+        out = [Interval(lo, hi)]
+        if order >= 1:
+            S = _sigmoid_interval(Y)
+            out.append(Interval(S.lo, np.where(Y.hi > 20.0, 1.0, S.hi)))
+        if order >= 2:
+            S = _sigmoid_interval(Y)
+            D2 = mul(S, sub(Interval(1.0), S))
+            out.append(Interval(np.maximum(np.where(Y.hi > 20.0, 0.0, D2.lo), 0.0), np.minimum(D2.hi, 0.25 + 1e-15)))
+        return out
+    if name == "silu":
+        out = [_piecewise(Y, _silu, [], [(_SILU_XMIN, _SILU_MIN)])]
+        if order >= 1:
+            out.append(_piecewise(Y, _silu_d, [(_SILU_D_XMAX, _SILU_D_MAX)], [(-_SILU_D_XMAX, 1.0 - _SILU_D_MAX)]))
+        if order >= 2:
+            # silu'' = s (1 - s) (2 + y (1 - 2 s)), with intervals of s and y.
+            S = _sigmoid_interval(Y)
+            one = Interval(1.0)
+            out.append(mul(mul(S, sub(one, S)), add(Interval(2.0), mul(Y, sub(one, twice(S))))))
+        return out
+    raise ValueError(f"activation '{name}' has no interval bounds (supported: tanh, softplus, silu)")
+
+
+def _feature_bounds(barrier, lo: np.ndarray, hi: np.ndarray, order: int) -> list[Interval]:
+    """Return the network input z (K,d), dz/dx (K,n,d), d2z/dx2 (K,n,n,d) over boxes."""
+    K, n = lo.shape
+    center = barrier.center.detach().numpy()
+    sc = barrier.scale.detach().numpy()
+    zl, zh, cols = [], [], []
+    Jl = np.zeros((K, n, barrier.in_features))
+    Jh = np.zeros_like(Jl)
+    Hl = np.zeros((K, n, n, barrier.in_features)) if order >= 2 else None
+    Hh = np.zeros_like(Hl) if order >= 2 else None
+    j = 0
+    for i, periodic in enumerate(barrier.periodic):
+        X = Interval(lo[:, i], hi[:, i])
+        if periodic:
+            S, C = sin(X), cos(X)
+            zl += [S.lo, C.lo]
+            zh += [S.hi, C.hi]
+            Jl[:, i, j], Jh[:, i, j] = C.lo, C.hi
+            Jl[:, i, j + 1], Jh[:, i, j + 1] = -S.hi, -S.lo
+            if order >= 2:
+                Hl[:, i, i, j], Hh[:, i, i, j] = -S.hi, -S.lo
+                Hl[:, i, i, j + 1], Hh[:, i, i, j + 1] = -C.hi, -C.lo
+            j += 2
+        else:
+            Z = div(sub(X, Interval(center[i])), Interval(sc[i]))
+            zl.append(Z.lo)
+            zh.append(Z.hi)
+            D = inv(Interval(sc[i]))
+            Jl[:, i, j], Jh[:, i, j] = D.lo, D.hi
+            j += 1
+    out = [Interval(np.stack(zl, axis=1), np.stack(zh, axis=1))]
+    if order >= 1:
+        out.append(Interval(Jl, Jh))
+    if order >= 2:
+        out.append(Interval(Hl, Hh))
+    return out
+
+
+def network_bounds(barrier, lo: np.ndarray, hi: np.ndarray, order: int = 1) -> list[Interval]:
+    """Return enclosures of MLP(features(x)) (K,), and by order its gradient (K,n) and Hessian (K,n,n).
+
+    The network is walked layer by layer in matrix form on all K boxes at once.
+    """
+    lo = np.atleast_2d(np.asarray(lo, dtype=float))
+    hi = np.atleast_2d(np.asarray(hi, dtype=float))
+    feats = _feature_bounds(barrier, lo, hi, order)
+    z = feats[0]
+    J = feats[1] if order >= 1 else None
+    H = feats[2] if order >= 2 else None
+    weights = barrier.weights()
+    for W, b in weights[:-1]:
+        Y = _linear(z, W, b)
+        acts = activation_bounds(barrier.activation, Y, order)
+        z = acts[0]
+        if order >= 1:
+            JY = _linear(J, W)  # (K, n, d)
+            S1 = acts[1]
+            if order >= 2:
+                HY = _linear(H, W)  # (K, n, n, d)
+                S2 = acts[2]
+                outer = mul(JY[:, :, None, :], JY[:, None, :, :])
+                H = add(mul(S2[:, None, None, :], outer), mul(S1[:, None, None, :], HY))
+            J = mul(S1[:, None, :], JY)
+    W, b = weights[-1]
+    out = [_linear(z, W, b)[:, 0]]
+    if order >= 1:
+        out.append(_linear(J, W)[:, :, 0])
+    if order >= 2:
+        out.append(_linear(H, W)[:, :, :, 0])
+    return out
+
+
+# ---------------------------------------------------------------- the barrier and its condition
+
+
+_ANALYTIC_PROGRAMS: dict[int, tuple[Any, dict]] = {}
+
+
+def _analytic_programs(barrier) -> dict:
+    """Return the analytic barrier's programs per order: h_theta; grad, c_v; grad c_v."""
+    key = id(barrier)
+    hit = _ANALYTIC_PROGRAMS.get(key)
+    if hit is not None and hit[0] is barrier:
+        return hit[1]
+    system = barrier.system
+    x = system.x
+    gamma = float(barrier.alpha.gamma)
+    e = ca.densify(barrier.expression)
+    grad = barrier.grad_expression
+    cv = [ca.dot(grad, system.f + ca.mtimes(system.g, ca.DM(v.reshape(-1, 1)))) + gamma * e for v in system.inputs.vertices]
+    cvec = ca.densify(ca.vertcat(*cv))
+    progs: dict[int, Any] = {0: Program(ca.Function("ab0", [x], [e])), 1: Program(ca.Function("ab1", [x], [e, grad, cvec]))}
+    try:
+        jac = ca.densify(ca.jacobian(cvec, x))
+        fn = ca.Function("ab2", [x], [e, grad, cvec, jac])
+        progs[2] = None if (_has_nonsmooth(fn) or _has_nonsmooth(system.function)) else Program(fn)
+    except Exception:  # an op without an interval derivative: keep the natural form
+        progs[2] = None
+    _ANALYTIC_PROGRAMS[key] = (barrier, progs)
+    return progs
+
+
+def _analytic_raw(barrier, lo, hi, order: int) -> dict[str, Interval]:
+    progs = _analytic_programs(barrier)
+    outs = program_bounds(progs[order], lo, hi)
+    res = {"h_theta": outs[0][:, 0, 0]}
+    if order >= 1:
+        res["grad"] = outs[1][:, :, 0]
+        res["c_v"] = outs[2][:, :, 0]
+    if order >= 2:
+        res["grad_c_v"] = outs[3]  # (K, k, n)
+    return res
+
+
+def _neural_raw(barrier, lo, hi, order: int) -> dict[str, Interval]:
+    net = network_bounds(barrier, lo, hi, order)
+    sysb = system_bounds(barrier.system, lo, hi, order)
+    gamma = float(barrier.alpha.gamma)
+    N = net[0]
+    res = {"h_theta": sub(sysb["h"], sq(N))}
+    if order >= 1:
+        JN = net[1]
+        grad = sub(sysb["grad_h"], twice(mul(N[:, None], JN)))
+        F = sysb["F"]  # (K, k, n)
+        res["grad"] = grad
+        res["c_v"] = add(idot(grad[:, None, :], F, axis=-1), scale(res["h_theta"], gamma)[:, None])
+    if order >= 2:
+        HN = net[2]
+        # Hessian of h_theta = hess h - 2 (JN JN^T + N HN)
+        Hd = add(mul(JN[:, :, None], JN[:, None, :]), mul(N[:, None, None], HN))
+        Ht = sub(sysb["hess_h"], twice(Hd))  # (K, n, n), symmetric
+        JF = sysb["JF"]  # (K, k, n(i), n(a))
+        F = sysb["F"]
+        # d c_v / d x_a = sum_i Ht[i, a] F_v,i + sum_i JF_v[i, a] grad_i + gamma grad_a
+        t1 = idot(Ht[:, None, :, :], F[:, :, :, None], axis=2)  # (K, k, n)
+        t2 = idot(JF, grad[:, None, :, None], axis=2)
+        res["grad_c_v"] = add(add(t1, t2), scale(grad, gamma)[:, None, :])
+    return res
+
+
+def _is_neural(barrier) -> bool:
+    return hasattr(barrier, "mlp") and hasattr(barrier, "weights")
+
+
+def raw_bounds(barrier, lo: np.ndarray, hi: np.ndarray, order: int = 1) -> dict[str, Interval]:
+    """Return natural-form enclosures over boxes: h_theta; by order grad, c_v (K,k); grad_c_v (K,k,n)."""
+    lo = np.atleast_2d(np.asarray(lo, dtype=float))
+    hi = np.atleast_2d(np.asarray(hi, dtype=float))
+    if _is_neural(barrier):
+        return _neural_raw(barrier, lo, hi, order)
+    return _analytic_raw(barrier, lo, hi, order)
+
+
+def has_second_order(barrier) -> bool:
+    """Return whether the mean-value form is available (the system and barrier are smooth)."""
+    if _is_neural(barrier):
+        return _system_programs(barrier.system)[2] is not None
+    return _analytic_programs(barrier)[2] is not None
+
+
+@dataclass
+class BarrierBounds:
+    """Enclosures over K boxes of h_theta (K,), grad h_theta (K,n), c_v (K,k) and lb of c = max_v c_v.
+
+    ``mid_h_theta`` and ``mid_c_v`` enclose the values at the box centres ``mid``.
+    """
+
+    h_theta: Interval
+    grad: Interval | None
+    c_v: Interval | None
+    c_lower: np.ndarray | None
+    mid: np.ndarray
+    mid_h_theta: Interval
+    mid_c_v: Interval | None
+
+
+def _mean_value(center: Interval, deriv: Interval, dx: Interval) -> Interval:
+    """Return center + deriv . dx (sum over the last axis)."""
+    return add(center, idot(deriv, dx, axis=-1))
+
+
+def barrier_bounds(barrier, lo: np.ndarray, hi: np.ndarray, mean_value: bool = True, condition: bool = True) -> BarrierBounds:
+    """Return rigorous enclosures of h_theta, its gradient, each c_v and lb(c) over boxes (K, n).
+
+    Works for NeuralBarrier (matrix form) and AnalyticBarrier (graph walk).  With
+    ``mean_value`` the natural form is intersected with the first-order Taylor form
+    around the box centres; ``condition=False`` bounds h_theta only (cheaper).
+    """
+    lo = np.atleast_2d(np.asarray(lo, dtype=float))
+    hi = np.atleast_2d(np.asarray(hi, dtype=float))
+    if lo.shape != hi.shape or lo.shape[1] != barrier.system.n:
+        raise ValueError(f"boxes must be (K, {barrier.system.n}) arrays of equal shape")
+    mid = 0.5 * (lo + hi)
+    mid = np.minimum(np.maximum(mid, lo), hi)
+    mean_value = mean_value and (not condition or has_second_order(barrier))
+    order_box = (2 if mean_value else 1) if condition else (1 if mean_value else 0)
+    order_mid = 1 if condition else 0
+    box = raw_bounds(barrier, lo, hi, order_box)
+    at_mid = raw_bounds(barrier, mid, mid, order_mid)
+    h_theta = box["h_theta"]
+    c_v = box.get("c_v")
+    if mean_value:
+        dx = sub(Interval(lo), Interval(mid))
+        dx = Interval(dx.lo, sub(Interval(hi), Interval(mid)).hi)
+        h_theta = intersect(h_theta, _mean_value(at_mid["h_theta"], box["grad"], dx))
+        if condition:
+            c_v = intersect(c_v, _mean_value(at_mid["c_v"], box["grad_c_v"], dx[:, None, :]))
+    c_lower = None if c_v is None else np.max(c_v.lo, axis=1)
+    return BarrierBounds(
+        h_theta=h_theta,
+        grad=box.get("grad"),
+        c_v=c_v,
+        c_lower=c_lower,
+        mid=mid,
+        mid_h_theta=at_mid["h_theta"],
+        mid_c_v=at_mid.get("c_v"),
+    )

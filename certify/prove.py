@@ -1,0 +1,428 @@
+"""The sound level: interval branch-and-bound proof of the certified claim.
+
+``prove`` shows  c(x) >= m  for every x in X with h_theta(x) >= level;  ``prove_edge``
+shows  h_theta < level  on the faces of X along non-periodic coordinates.  Both split
+boxes of X along their widest (scaled) side and decide them with the rigorous
+enclosures of ``certify.interval``; box centres are checked on the way, so an invalid
+barrier is refuted with a concrete point, re-checked by the barrier's own float64
+evaluation (torch / numpy, independent of the interval code).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from certify.interval import barrier_bounds, has_second_order, raw_bounds
+from certify.results import CheckResult, Counterexample
+from pcbf_verify.errors import InputError
+from pcbf_verify.graph import UnsupportedOperation
+
+MAX_PROOF_DIM = 4
+MAX_LISTED_BOXES = 200  # undecided boxes written into the figures
+MIN_REL_WIDTH = 2.0**-40  # a box this thin (relative to X) is not split further: undecided
+
+
+@dataclass
+class _Decision:
+    """How one batch of boxes was decided."""
+
+    proved: np.ndarray  # bool (K,)
+    outside: np.ndarray  # bool (K,)
+    bound: np.ndarray | None = None  # per box: lb(c) (prove) or ub(h_theta) (edge), for the figures
+    counterexamples: list[Counterexample] = field(default_factory=list)
+
+
+@dataclass
+class _Search:
+    """The outcome of a branch-and-bound run."""
+
+    evaluated: int = 0
+    max_depth: int = 0
+    proved: list = field(default_factory=list)
+    outside: list = field(default_factory=list)
+    undecided: list = field(default_factory=list)
+    bounds: list = field(default_factory=list)
+    counterexamples: list = field(default_factory=list)
+    seconds: float = 0.0
+    stopped_by: str = ""
+
+
+def _check_args(barrier, max_boxes, max_seconds, batch, **numbers) -> None:
+    if not hasattr(barrier, "system") or not hasattr(barrier, "evaluate"):
+        raise InputError("prove needs a NeuralBarrier or AnalyticBarrier")
+    for name, value in numbers.items():
+        if not isinstance(value, (int, float)) or not math.isfinite(value):
+            raise InputError(f"{name} must be a finite number, got {value!r}")
+    if not isinstance(max_boxes, int) or max_boxes < 1:
+        raise InputError(f"max_boxes must be a positive integer, got {max_boxes!r}")
+    if not isinstance(max_seconds, (int, float)) or not max_seconds > 0:
+        raise InputError(f"max_seconds must be positive, got {max_seconds!r}")
+    if not isinstance(batch, int) or batch < 1:
+        raise InputError(f"batch must be a positive integer, got {batch!r}")
+
+
+def _initial_boxes(lo: np.ndarray, hi: np.ndarray, free: np.ndarray, splits) -> tuple[np.ndarray, np.ndarray]:
+    """Return a regular grid of boxes over [lo, hi], ``splits`` cells per free axis."""
+    n = lo.size
+    n_free = int(free.sum())
+    if splits is None:
+        # About a thousand boxes to start: one batch that sees the whole box at once.
+        per = max(1, int(math.ceil(1024 ** (1.0 / max(n_free, 1)))))
+        splits = [per if f else 1 for f in free]
+    elif isinstance(splits, int):
+        splits = [splits if f else 1 for f in free]
+    else:
+        splits = [int(s) if f else 1 for s, f in zip(splits, free)]
+        if len(splits) != n:
+            raise InputError(f"initial_splits needs one count per state ({n})")
+    if any(s < 1 for s in splits):
+        raise InputError("initial_splits must be positive")
+    edges = [np.linspace(lo[i], hi[i], splits[i] + 1) for i in range(n)]
+    edges = [np.concatenate([[lo[i]], e[1:-1], [hi[i]]]) for i, e in enumerate(edges)]
+    idx = np.stack(np.meshgrid(*[np.arange(s) for s in splits], indexing="ij"), axis=-1).reshape(-1, n)
+    blo = np.stack([edges[i][idx[:, i]] for i in range(n)], axis=1)
+    bhi = np.stack([edges[i][idx[:, i] + 1] for i in range(n)], axis=1)
+    return blo, bhi
+
+
+def _branch_and_bound(
+    decide: Callable[[np.ndarray, np.ndarray], _Decision],
+    lo: np.ndarray,
+    hi: np.ndarray,
+    free: np.ndarray,
+    max_boxes: int,
+    max_seconds: float,
+    batch: int,
+    initial_splits,
+    progress: Callable[[float, str], None] | None,
+    label: str,
+) -> _Search:
+    """Split boxes of [lo, hi] (along free axes) until each is proved or outside, or the budget ends."""
+    start = time.perf_counter()
+    X_width = np.where(free, hi - lo, 1.0)
+    total_volume = float(np.prod(X_width))
+    blo, bhi = _initial_boxes(lo, hi, free, initial_splits)
+    queue: deque = deque([(blo, bhi, np.zeros(len(blo), dtype=int))])
+    queued = len(blo)
+    out = _Search()
+    decided_volume = 0.0
+
+    def volume(a, b):
+        return float(np.sum(np.prod(np.where(free, b - a, 1.0), axis=1)))
+
+    while queue:
+        if out.evaluated >= max_boxes:
+            out.stopped_by = "max_boxes"
+            break
+        if time.perf_counter() - start > max_seconds:
+            out.stopped_by = "max_seconds"
+            break
+        take = min(batch, max_boxes - out.evaluated)
+        parts, got = [], 0
+        while queue and got < take:
+            a, b, d = queue.popleft()
+            if got + len(a) > take:
+                cut = take - got
+                queue.appendleft((a[cut:], b[cut:], d[cut:]))
+                a, b, d = a[:cut], b[:cut], d[:cut]
+            parts.append((a, b, d))
+            got += len(a)
+        a = np.concatenate([p[0] for p in parts])
+        b = np.concatenate([p[1] for p in parts])
+        d = np.concatenate([p[2] for p in parts])
+        queued -= len(a)
+        dec = decide(a, b)
+        out.evaluated += len(a)
+        out.max_depth = max(out.max_depth, int(d.max()))
+        if dec.proved.any():
+            out.proved.append(np.stack([a[dec.proved], b[dec.proved]], axis=1))
+            if dec.bound is not None:
+                out.bounds.append(dec.bound[dec.proved])
+        if dec.outside.any():
+            out.outside.append(np.stack([a[dec.outside], b[dec.outside]], axis=1))
+        decided_volume += volume(a[dec.proved | dec.outside], b[dec.proved | dec.outside])
+        if dec.counterexamples:
+            out.counterexamples = dec.counterexamples
+            rest = ~(dec.proved | dec.outside)
+            out.undecided.append(np.stack([a[rest], b[rest]], axis=1))
+            out.stopped_by = "counterexample"
+            break
+        rest = ~(dec.proved | dec.outside)
+        if rest.any():
+            ra, rb, rd = a[rest], b[rest], d[rest]
+            rel = np.where(free, (rb - ra) / X_width, -1.0)
+            axis = np.argmax(rel, axis=1)
+            thin = rel[np.arange(len(ra)), axis] < MIN_REL_WIDTH
+            if thin.any():
+                # Splitting no longer changes the floats: these boxes stay undecided.
+                out.undecided.append(np.stack([ra[thin], rb[thin]], axis=1))
+                ra, rb, rd, axis = ra[~thin], rb[~thin], rd[~thin], axis[~thin]
+            if len(ra):
+                rows = np.arange(len(ra))
+                cut = 0.5 * (ra[rows, axis] + rb[rows, axis])
+                left_hi = rb.copy()
+                left_hi[rows, axis] = cut
+                right_lo = ra.copy()
+                right_lo[rows, axis] = cut
+                queue.append((np.concatenate([ra, right_lo]), np.concatenate([left_hi, rb]), np.concatenate([rd + 1, rd + 1])))
+                queued += 2 * len(ra)
+        if progress is not None:
+            progress(decided_volume / total_volume, f"{label}: {out.evaluated} boxes, {queued} queued")
+    for a, b, _ in queue:
+        out.undecided.append(np.stack([a, b], axis=1))
+    out.seconds = time.perf_counter() - start
+    return out
+
+
+def _stack(chunks: list, n: int) -> np.ndarray:
+    return np.concatenate(chunks) if chunks else np.zeros((0, 2, n))
+
+
+def _volume(boxes: np.ndarray, free: np.ndarray) -> float:
+    if len(boxes) == 0:
+        return 0.0
+    return float(np.sum(np.prod(np.where(free, boxes[:, 1] - boxes[:, 0], 1.0), axis=1)))
+
+
+def _box_list(boxes: np.ndarray) -> list[dict]:
+    return [{"lo": [float(v) for v in bx[0]], "hi": [float(v) for v in bx[1]]} for bx in boxes[:MAX_LISTED_BOXES]]
+
+
+def _recheck_condition(barrier, points: np.ndarray, margin: float, level: float) -> list[Counterexample]:
+    """Return the points that barrier.evaluate (float64, not intervals) confirms as violations."""
+    ev = barrier.evaluate(points)
+    bad = (ev["h_theta"] >= level) & (ev["c"] < margin)
+    order = np.argsort(ev["c"][bad])[:5]
+    pts, hs, cs = points[bad][order], ev["h_theta"][bad][order], ev["c"][bad][order]
+    return [Counterexample(x=list(map(float, p)), h_theta=float(h), c=float(c), source="proof", rechecked=True) for p, h, c in zip(pts, hs, cs)]
+
+
+def _decide_condition(barrier, margin: float, level: float, mean_value: bool):
+    """Return the decision function of ``prove``: outside C, proved, or a counterexample."""
+
+    def ok(lower: np.ndarray) -> np.ndarray:
+        return lower > margin if margin == 0 else lower >= margin
+
+    def decide(lo: np.ndarray, hi: np.ndarray) -> _Decision:
+        # Pass 1: the natural form on every box (cheap); pass 2: the mean-value form on the rest.
+        nat = raw_bounds(barrier, lo, hi, order=1)
+        outside = nat["h_theta"].hi < level
+        lower = np.max(nat["c_v"].lo, axis=1)
+        proved = ~outside & ok(lower)
+        bound = np.where(proved, lower, np.nan)
+        rest = np.flatnonzero(~(outside | proved))
+        cex: list[Counterexample] = []
+        if len(rest):
+            bb = barrier_bounds(barrier, lo[rest], hi[rest], mean_value=mean_value)
+            out2 = bb.h_theta.hi < level
+            low2 = np.maximum(bb.c_lower, lower[rest])
+            pr2 = ~out2 & ok(low2)
+            outside[rest[out2]] = True
+            proved[rest[pr2]] = True
+            bound[rest[pr2]] = low2[pr2]
+            # A centre whose enclosures say h_theta >= level and c < margin is a violation.
+            undecided = ~(out2 | pr2)
+            suspect = undecided & (bb.mid_h_theta.lo >= level) & (np.max(bb.mid_c_v.hi, axis=1) < margin)
+            if suspect.any():
+                cex = _recheck_condition(barrier, bb.mid[suspect], margin, level)
+        return _Decision(proved=proved, outside=outside, bound=bound, counterexamples=cex)
+
+    return decide
+
+
+def _skipped(name: str, barrier, what: str) -> CheckResult:
+    n = barrier.system.n
+    return CheckResult(
+        name=name,
+        status="skipped",
+        summary=f"{what} skipped: the state has {n} dimensions; interval branch-and-bound is run up to "
+        f"{MAX_PROOF_DIM} (the statistical level takes over)",
+        seconds=0.0,
+        figures={"dimension": n, "max_dimension": MAX_PROOF_DIM},
+    )
+
+
+def _error(name: str, exc: Exception, seconds: float) -> CheckResult:
+    return CheckResult(name=name, status="error", summary=f"{name} could not run: {' '.join(str(exc).split())[:300]}", seconds=seconds)
+
+
+def prove(
+    barrier,
+    margin: float = 0.0,
+    level: float = 0.0,
+    max_boxes: int = 2_000_000,
+    max_seconds: float = 60.0,
+    batch: int = 4096,
+    initial_splits=None,
+    progress: Callable[[float, str], None] | None = None,
+    mean_value: bool = True,
+) -> CheckResult:
+    """Return the proof check: c(x) >= margin for all x in X with h_theta(x) >= level, by interval B&B.
+
+    passed: every box of X is outside {h_theta >= level} or has lb(c) >= margin (> when
+    margin is 0); failed: a box centre violates the condition, re-checked in float64;
+    inconclusive: boxes left undecided at the budget; skipped above 4 dimensions.
+    """
+    _check_args(barrier, max_boxes, max_seconds, batch, margin=margin, level=level)
+    system = barrier.system
+    if system.n > MAX_PROOF_DIM:
+        return _skipped("proof", barrier, "proof")
+    lo, hi = system.lo, system.hi
+    free = np.ones(system.n, dtype=bool)
+    try:
+        mean_value = mean_value and has_second_order(barrier)
+        search = _branch_and_bound(
+            _decide_condition(barrier, float(margin), float(level), mean_value),
+            lo, hi, free, max_boxes, float(max_seconds), batch, initial_splits, progress, "proof",
+        )
+    except UnsupportedOperation as exc:
+        return _error("proof", exc, 0.0)
+    n = system.n
+    proved, outside, undecided = _stack(search.proved, n), _stack(search.outside, n), _stack(search.undecided, n)
+    bounds = np.concatenate(search.bounds) if search.bounds else np.zeros(0)
+    X_volume = float(np.prod(hi - lo))
+    figures = {
+        "margin": float(margin),
+        "level": float(level),
+        "boxes_evaluated": int(search.evaluated),
+        "proved_boxes": int(len(proved)),
+        "outside_boxes": int(len(outside)),
+        "undecided_boxes": int(len(undecided)),
+        "proved_volume": _volume(proved, free),
+        "outside_volume": _volume(outside, free),
+        "undecided_volume": _volume(undecided, free),
+        "state_volume": X_volume,
+        "max_depth": int(search.max_depth),
+        "c_lower_bound": float(bounds.min()) if len(bounds) else None,
+        "boxes_per_second": float(search.evaluated / search.seconds) if search.seconds > 0 else None,
+        "mean_value_form": bool(mean_value),
+        "stopped_by": search.stopped_by or "done",
+        "undecided": _box_list(undecided),
+    }
+    artifacts = {"proved": proved, "outside": outside, "undecided": undecided}
+    where = f"on {{h_theta >= {level:g}}}" if level else "on C"
+    if search.counterexamples:
+        cx = search.counterexamples[0]
+        status = "failed"
+        summary = f"counterexample at x = {np.round(cx.x, 6).tolist()}: h_theta = {cx.h_theta:.3g}, c = {cx.c:.3g} < {margin:g}"
+    elif len(undecided):
+        status = "inconclusive"
+        summary = (
+            f"{len(undecided)} boxes undecided ({100 * figures['undecided_volume'] / X_volume:.3g}% of X) "
+            f"after {search.evaluated} boxes ({figures['stopped_by']})"
+        )
+    else:
+        status = "passed"
+        lb = figures["c_lower_bound"]
+        lb_text = f"c >= {lb:.4g}" if lb is not None else "C is empty"
+        summary = f"proved {where}: {lb_text} (margin {margin:g}), {search.evaluated} boxes, rounding accounted"
+    return CheckResult(
+        name="proof", status=status, summary=summary, seconds=search.seconds, figures=figures,
+        counterexamples=search.counterexamples, artifacts=artifacts,
+    )
+
+
+def _decide_edge(barrier, level: float, mean_value: bool):
+    """Return the decision function of ``prove_edge``: h_theta < level on the (face) box, or a violation."""
+
+    def decide(lo: np.ndarray, hi: np.ndarray) -> _Decision:
+        bb = barrier_bounds(barrier, lo, hi, mean_value=mean_value, condition=False)
+        proved = bb.h_theta.hi < level
+        cex: list[Counterexample] = []
+        suspect = ~proved & (bb.mid_h_theta.lo >= level)
+        if suspect.any():
+            pts = bb.mid[suspect]
+            ev = barrier.evaluate(pts)
+            bad = ev["h_theta"] >= level
+            cex = [
+                Counterexample(x=list(map(float, p)), h_theta=float(h), c=float(c), source="proof", rechecked=True)
+                for p, h, c in zip(pts[bad][:5], ev["h_theta"][bad][:5], ev["c"][bad][:5])
+            ]
+        return _Decision(proved=proved, outside=np.zeros_like(proved), bound=bb.h_theta.hi, counterexamples=cex)
+
+    return decide
+
+
+def prove_edge(
+    barrier,
+    level: float = 0.0,
+    max_boxes: int = 200_000,
+    max_seconds: float = 30.0,
+    batch: int = 4096,
+    progress: Callable[[float, str], None] | None = None,
+) -> CheckResult:
+    """Return the edge check: h_theta < level on every face of X along non-periodic coordinates.
+
+    passed: every face is covered by boxes with ub(h_theta) < level; failed: a face point
+    with h_theta >= level (re-checked in float64); inconclusive at the budget.
+    """
+    _check_args(barrier, max_boxes, max_seconds, batch, level=level)
+    system = barrier.system
+    if system.n > MAX_PROOF_DIM:
+        return _skipped("edge", barrier, "edge proof")
+    start = time.perf_counter()
+    n, lo, hi = system.n, system.lo, system.hi
+    faces = [(i, side) for i in range(n) if not system.periodic[i] for side in ("lo", "hi")]
+    decide = None
+    evaluated, undecided_all, cex, per_face, max_ub = 0, [], [], [], -np.inf
+    try:
+        decide = _decide_edge(barrier, float(level), has_second_order(barrier))
+        for face, (i, side) in enumerate(faces):
+            flo, fhi = lo.copy(), hi.copy()
+            value = lo[i] if side == "lo" else hi[i]
+            flo[i] = fhi[i] = value
+            free = np.ones(n, dtype=bool)
+            free[i] = False
+            left = float(max_seconds) - (time.perf_counter() - start)
+            if left <= 0 or evaluated >= max_boxes:
+                per_face.append({"coordinate": system.state_names[i], "side": side, "status": "not reached"})
+                undecided_all.append(np.stack([flo, fhi])[None])
+                continue
+            sub_progress = None
+            if progress is not None:
+                sub_progress = lambda frac, text, f=face: progress((f + frac) / len(faces), text)  # noqa: E731
+            s = _branch_and_bound(
+                decide, flo, fhi, free, max_boxes - evaluated, left, batch, None, sub_progress,
+                f"edge {system.state_names[i]}={side}",
+            )
+            evaluated += s.evaluated
+            und = _stack(s.undecided, n)
+            undecided_all.append(und)
+            ub = np.concatenate(s.bounds) if s.bounds else np.zeros(0)
+            if len(ub):
+                max_ub = max(max_ub, float(ub.max()))
+            state = "failed" if s.counterexamples else ("undecided" if len(und) else "proved")
+            per_face.append({"coordinate": system.state_names[i], "side": side, "value": float(value), "status": state, "boxes": s.evaluated})
+            if s.counterexamples:
+                cex = s.counterexamples
+                break
+    except UnsupportedOperation as exc:
+        return _error("edge", exc, time.perf_counter() - start)
+    seconds = time.perf_counter() - start
+    undecided = _stack(undecided_all, n)
+    figures = {
+        "level": float(level),
+        "faces": per_face,
+        "boxes_evaluated": int(evaluated),
+        "undecided_boxes": int(len(undecided)),
+        "h_theta_upper_bound": float(max_ub) if np.isfinite(max_ub) else None,
+        "undecided": _box_list(undecided),
+    }
+    if not faces:
+        return CheckResult("edge", "passed", "every coordinate is periodic: X has no edge", seconds, figures)
+    if cex:
+        status = "failed"
+        summary = f"h_theta = {cex[0].h_theta:.3g} >= {level:g} on the edge of X at x = {np.round(cex[0].x, 6).tolist()}: C reaches the edge"
+    elif len(undecided):
+        status = "inconclusive"
+        summary = f"{len(undecided)} edge boxes undecided after {evaluated} boxes"
+    else:
+        status = "passed"
+        summary = f"h_theta < {level:g} on all {len(faces)} faces of X (ub {max_ub:.4g}), {evaluated} boxes"
+    return CheckResult("edge", status, summary, seconds, figures, cex, {"undecided": undecided})
