@@ -118,8 +118,11 @@ def check_out_dir(path: Path) -> Path:
         if not is_report_folder(path):
             raise InputError(f"{path}: is a folder that is not a pcbf-verify report; refusing to overwrite it")
     parent = path.absolute().parent
-    if parent.exists() and not parent.is_dir():
-        raise InputError(f"{parent}: is not a folder")
+    existing = next((a for a in [parent, *parent.parents] if a.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise InputError(f"{existing}: is not a folder, so {path} cannot be created")
+    if existing is not None and not os.access(existing, os.W_OK):
+        raise InputError(f"{existing}: no permission to write the report folder there")
     return path
 
 

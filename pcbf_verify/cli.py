@@ -1,0 +1,299 @@
+"""The commands: ``pcbf-certify MODEL`` here, ``pcbf-train`` as a thin wrapper over pcbf_verify.train_cli.
+
+Exit codes follow linters: 0 certified, 1 refuted, 2 usage or input error, 3 inconclusive.
+Every error a user can act on is one line on stderr (``pcbf-certify: error: ...``), no
+traceback, and no report folder is left behind.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import math
+import os
+import sys
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+from pcbf_verify.errors import InputError
+
+EXIT_CERTIFIED, EXIT_REFUTED, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+
+
+def _one_line(message: str) -> str:
+    return " ".join(str(message).split()) or "unknown error"
+
+
+def run_guarded(prog_name: str, fn: Callable[[], int]) -> int:
+    """Return ``fn()``; an InputError becomes one line on stderr and 2, Ctrl-C becomes 130."""
+    try:
+        return int(fn())
+    except InputError as exc:
+        print(f"{prog_name}: error: {_one_line(str(exc))}", file=sys.stderr)
+        return EXIT_INPUT
+    except KeyboardInterrupt:
+        print(f"{prog_name}: interrupted", file=sys.stderr)
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:
+        # stdout closed early (``pcbf-certify --json m.pt | head``): nothing more to say, and no traceback.
+        try:
+            sys.stdout = open(os.devnull, "w")  # noqa: SIM115 - keeps the interpreter's final flush quiet
+        except OSError:
+            pass
+        return 141  # 128 + SIGPIPE, as a shell reports it
+
+
+class ArgumentParser(argparse.ArgumentParser):
+    """argparse that raises InputError instead of printing usage and exiting (so errors stay one line)."""
+
+    def error(self, message: str):
+        raise InputError(f"{message} (see --help)")
+
+
+def _int_at_least(low: int, what: str):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+        if value < low:
+            raise argparse.ArgumentTypeError(f"{what} must be at least {low}, got {value}")
+        return value
+
+    return parse
+
+
+def _float_in(low: float, what: str, strict: bool = False):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+        if not math.isfinite(value) or value < low or (strict and value == low):
+            bound = f"> {low}" if strict else f">= {low}"
+            raise argparse.ArgumentTypeError(f"{what} must be a finite number {bound}, got {text}")
+        return value
+
+    return parse
+
+
+CERTIFY_EPILOG = """\
+exit codes:
+  0  certified (level sound; or statistical with --accept statistical)
+  1  refuted: a re-checked counterexample x* with h_theta(x*) >= 0 and c(x*) < margin
+  2  usage or input error (bad arguments, unreadable or invalid model file, unknown system)
+  3  inconclusive: nothing refuted, nothing proved within the budget
+  130 interrupted
+
+The report folder holds certificate.json, appendix.md, appendix.tex, junit.xml and figures/;
+it is written atomically and only replaces an earlier report folder.
+Progress bars go to stderr, off when stderr is not a terminal or CI is set.
+"""
+
+
+def certify_parser() -> ArgumentParser:
+    """Return the argument parser of pcbf-certify."""
+    p = ArgumentParser(
+        prog="pcbf-certify",
+        description="Certify a learned barrier h_theta = h - MLP^2: for all x in X with h_theta(x) >= 0, "
+        "c(x) = max_v grad h_theta . (f + g v) + alpha(h_theta) >= margin, and h_theta < 0 on the boundary of X.",
+        epilog=CERTIFY_EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("model", metavar="MODEL", help="model file written by pcbf-train (model.pt)")
+    p.add_argument("--out", metavar="DIR", help="report folder (default: <model stem>-report beside the model)")
+    p.add_argument("--margin", type=_float_in(0.0, "--margin"), default=None, help="required margin m >= 0 (default 0)")
+    p.add_argument("--grid", type=_int_at_least(2, "--grid"), default=None,
+                   help="dense grid points per axis in 2-D (default 1000)")
+    p.add_argument("--starts", type=_int_at_least(0, "--starts"), default=None, help="IPOPT multi-starts (default 100)")
+    p.add_argument("--proof-boxes", type=_int_at_least(1, "--proof-boxes"), default=None,
+                   help="box budget of the interval proof (default 2000000)")
+    p.add_argument("--proof-seconds", type=_float_in(0.0, "--proof-seconds", strict=True), default=None,
+                   help="time budget of the interval proof in seconds (default 60)")
+    p.add_argument("--accept", choices=["statistical"], default=None,
+                   help="also accept a statistical certificate where no proof is possible (exit 0, level statistical)")
+    p.add_argument("--samples", type=_int_at_least(1, "--samples"), default=None,
+                   help="samples of C for the statistical check (default 100000)")
+    p.add_argument("--beta", type=_float_in(0.0, "--beta", strict=True), default=None,
+                   help="confidence parameter of the statistical bound, 0 < beta < 1 (default 1e-6)")
+    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=None, help="random seed (default 0)")
+    p.add_argument("--system", metavar="REF", default=None,
+                   help="trust and import the user system package.module:function that the model file refers to")
+    p.add_argument("--json", action="store_true", help="print the certificate JSON on stdout (and nothing else)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars and no summary line")
+    return p
+
+
+def certify_options(args: argparse.Namespace):
+    """Return CertifyOptions from parsed arguments; flags left out keep the library defaults."""
+    from certify.run import CertifyOptions
+
+    if args.beta is not None and not args.beta < 1:
+        raise InputError(f"--beta must be below 1, got {args.beta}")
+    given = {
+        "margin": args.margin,
+        "grid": args.grid,
+        "starts": args.starts,
+        "proof_max_boxes": args.proof_boxes,
+        "proof_max_seconds": args.proof_seconds,
+        "statistical_samples": args.samples,
+        "beta": args.beta,
+        "seed": args.seed,
+    }
+    kwargs: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
+    kwargs["accept_statistical"] = args.accept == "statistical"
+    return CertifyOptions(**kwargs)
+
+
+def file_sha256(path: Path) -> str:
+    """Return the hex sha256 of a file's bytes."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as handle:
+        for block in iter(lambda: handle.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def training_summary(training: dict, history: dict) -> dict:
+    """Return a small JSON-able summary: scalar training settings and the last value of each history series."""
+    config = {str(k): v for k, v in (training or {}).items() if isinstance(v, (str, int, float, bool)) or v is None}
+    final: dict[str, float] = {}
+    for key, series in (history or {}).items():
+        if isinstance(series, (list, tuple)) and series and isinstance(series[-1], (int, float)) and not isinstance(series[-1], bool):
+            value = float(series[-1])
+            if math.isfinite(value):
+                final[str(key)] = value
+    return {"config": config, "final": final, "records": max((len(v) for v in (history or {}).values()
+                                                               if isinstance(v, (list, tuple))), default=0)}
+
+
+def model_info_for(loaded, path: Path) -> dict:
+    """Return the model_info handed to certify_barrier: path, sha256, architecture, training summary."""
+    payload = loaded.payload
+    return {
+        "path": str(path),
+        "sha256": file_sha256(path),
+        "kind": "neural",
+        "architecture": dict(payload.get("architecture", {})),
+        "training": training_summary(loaded.training, loaded.history),
+    }
+
+
+def progress_enabled(quiet: bool) -> bool:
+    """Return whether progress bars should be drawn: stderr is a terminal, CI is unset, not --quiet."""
+    if quiet or os.environ.get("CI"):
+        return False
+    try:
+        return sys.stderr.isatty()
+    except (AttributeError, ValueError):
+        return False
+
+
+class Progress:
+    """A tqdm bar per stage on stderr, fed by certify_barrier's progress callback.
+
+    Accepts ``progress(stage, fraction)`` or ``progress(stage, done, total)``.
+    """
+
+    def __init__(self, enabled: bool):
+        self.enabled = enabled
+        self.bars: dict[str, Any] = {}
+
+    def __call__(self, stage: str, done: float = 0.0, total: float | None = None) -> None:
+        if not self.enabled:
+            return
+        from tqdm import tqdm
+
+        if total is None:  # a fraction in [0, 1]
+            done, total = float(done) * 1000, 1000
+        bar = self.bars.get(stage)
+        if bar is None:
+            bar = self.bars[stage] = tqdm(total=float(total), desc=str(stage), file=sys.stderr, leave=False,
+                                          dynamic_ncols=True, unit="")
+        bar.total = float(total)
+        bar.n = min(float(done), float(total))
+        bar.refresh()
+
+    def close(self) -> None:
+        for bar in self.bars.values():
+            bar.close()
+        self.bars.clear()
+
+
+def default_out_dir(model_path: Path) -> Path:
+    """Return ``<model stem>-report`` beside the model file."""
+    return model_path.with_name(f"{model_path.stem}-report")
+
+
+def summary_line(cert: dict, seconds: float) -> str:
+    """Return the one-line summary: verdict, level, counterexamples, coverage and leak where known, wall time."""
+    head = cert["verdict"] + (f" (level {cert['level']})" if cert.get("level") else "")
+    parts = [f"pcbf-certify: {head}"]
+    cex = cert.get("counterexamples") or []
+    if cex:
+        parts.append(f"{len(cex)} counterexample(s), worst c = {min(c['c'] for c in cex):.3g}")
+    cov = cert.get("coverage") or {}
+    if cov.get("coverage") is not None:
+        leak = f" (leak {cov['leak']:.3g})" if cov.get("leak") is not None else ""
+        parts.append(f"C covers {100 * cov['coverage']:.1f}% of the viability kernel{leak}")
+    parts.append(f"{seconds:.1f} s")
+    return ", ".join(parts)
+
+
+def _certify(argv: list[str] | None) -> int:
+    started = time.perf_counter()
+    try:
+        args = certify_parser().parse_args(argv)
+    except SystemExit as exc:  # --help: argparse printed it and wants to exit 0
+        return int(exc.code or 0)
+    model_path = Path(args.model)
+    # Everything that can be checked before the long run is checked first: no work is wasted on a bad flag.
+    from certify.report import check_out_dir, dumps_certificate, write_report
+
+    out_dir = Path(args.out) if args.out else default_out_dir(model_path)
+    check_out_dir(out_dir)
+
+    from pcbf_verify.checkpoint import load_model
+
+    loaded = load_model(model_path, system=args.system)
+    if args.system is not None and loaded.system.reference != args.system:
+        raise InputError(f"--system {args.system}: the model file refers to system '{loaded.system.reference}', "
+                         "and --system only names the user system the model refers to")
+    info = model_info_for(loaded, model_path)
+    options = certify_options(args)
+
+    from certify.run import certify_barrier
+
+    progress = Progress(progress_enabled(args.quiet))
+    try:
+        certification = certify_barrier(loaded.barrier, options, model_info=info, progress=progress)
+    finally:
+        progress.close()
+    try:
+        cert_path = write_report(certification, out_dir, barrier=loaded.barrier, history=loaded.history)
+    except OSError as exc:
+        raise InputError(f"cannot write the report folder {out_dir}: {exc.strerror or exc}") from None
+
+    from certify.report import certificate_dict
+
+    cert = certificate_dict(certification)
+    if args.json:
+        sys.stdout.write(dumps_certificate(cert))
+        sys.stdout.flush()
+    if not args.quiet:
+        line = summary_line(cert, time.perf_counter() - started) + f"; report in {cert_path}"
+        print(line, file=sys.stderr if args.json else sys.stdout)
+    return int(cert["exit_code"])
+
+
+def certify_main(argv: list[str] | None = None) -> int:
+    """Run ``pcbf-certify`` with ``argv`` (default sys.argv[1:]) and return its exit code."""
+    return run_guarded("pcbf-certify", lambda: _certify(argv))
+
+
+def train_main(argv: list[str] | None = None) -> int:
+    """Run ``pcbf-train`` (pcbf_verify.train_cli) and return its exit code."""
+    from pcbf_verify.train_cli import main
+
+    return main(argv)
