@@ -1,0 +1,328 @@
+"""Interval arithmetic: every enclosure against dense sampling, tightness of monotone ops, network bounds vs torch."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+
+from certify import interval as iv
+from certify.interval import Interval, IntervalBackend, barrier_bounds, network_bounds, program_bounds
+from pcbf_verify.barrier import AnalyticBarrier, NeuralBarrier
+from pcbf_verify.graph import BINARY_OPS, UNARY_OPS, Program, evaluate_numpy
+from pcbf_verify.systems import get_system
+
+RNG_SEED = 1234
+SAMPLES = 64
+
+
+def _boxes(rng, centres, widths):
+    """Return (lo, hi) boxes around centres with the given half-widths."""
+    return centres - widths, centres + widths
+
+
+def _samples(rng, lo, hi, count=SAMPLES):
+    """Return (K, count) points in each box, both ends included."""
+    t = rng.random((lo.size, count))
+    t[:, 0], t[:, 1] = 0.0, 1.0
+    # Clipped: lo + (hi - lo) t may round past hi, and such a point is not in the box.
+    return np.clip(lo[:, None] + (hi - lo)[:, None] * t, lo[:, None], hi[:, None])
+
+
+# domains per op: centres and half-widths of random boxes, chosen to hit the hard cases
+def _unary_cases(rng, name):
+    K = 400
+    if name in ("sin", "cos", "tan"):
+        # Boxes around k pi/2 cross the extrema (and tan's poles); the rest are generic.
+        k = rng.integers(-8, 9, K // 2)
+        c = np.concatenate([k * np.pi / 2 + rng.normal(0, 0.05, K // 2), rng.uniform(-20, 20, K // 2)])
+        w = np.concatenate([rng.uniform(0, 0.3, K // 2), rng.uniform(0, 4.0, K // 2)])
+        return c, w
+    if name in ("exp", "expm1"):
+        return rng.uniform(-700, 700, K) * rng.random(K) ** 3, rng.uniform(0, 3, K)
+    if name == "tanh":
+        return rng.uniform(-30, 30, K) * rng.random(K) ** 2, rng.uniform(0, 2, K)
+    if name in ("sqrt", "log"):
+        c = 10.0 ** rng.uniform(-8, 3, K)
+        return c, c * rng.random(K)
+    if name == "log1p":
+        c = -1 + 10.0 ** rng.uniform(-8, 2, K)
+        return c, (c + 1) * rng.random(K)
+    if name == "inv":
+        s = rng.choice([-1.0, 1.0], K)
+        c = s * 10.0 ** rng.uniform(-4, 3, K)
+        return c, np.abs(c) * 0.99 * rng.random(K)
+    # neg, sq, twice, fabs, assign: boxes around 0 and elsewhere
+    c = np.concatenate([rng.normal(0, 0.1, K // 2), rng.uniform(-100, 100, K // 2)])
+    return c, rng.uniform(0, 2, K)
+
+
+_NUMPY_UNARY = {
+    "neg": np.negative,
+    "sq": np.square,
+    "twice": lambda a: 2 * a,
+    "sqrt": np.sqrt,
+    "sin": np.sin,
+    "cos": np.cos,
+    "tan": np.tan,
+    "exp": np.exp,
+    "log": np.log,
+    "tanh": np.tanh,
+    "fabs": np.abs,
+    "inv": lambda a: 1 / a,
+    "log1p": np.log1p,
+    "expm1": np.expm1,
+    "assign": lambda a: a,
+}
+_MONOTONE = {"neg", "twice", "sqrt", "exp", "log", "tanh", "inv", "log1p", "expm1", "assign"}
+
+
+def test_every_graph_op_is_supported():
+    """Every op name the graph walker emits has an interval version."""
+    backend = IntervalBackend()
+    a = Interval(np.array([0.5]), np.array([0.7]))
+    for name in UNARY_OPS.values():
+        backend.unary(name, a)
+    for name in BINARY_OPS.values():
+        backend.binary(name, a, a, 2.0 if name == "constpow" else None)
+
+
+@pytest.mark.parametrize("name", sorted(set(UNARY_OPS.values())))
+def test_unary_encloses_samples(name):
+    """Every sampled value of the op over a box lies in its interval; monotone ops are tight."""
+    rng = np.random.default_rng(RNG_SEED)
+    c, w = _unary_cases(rng, name)
+    lo, hi = _boxes(rng, c, w)
+    out = IntervalBackend().unary(name, Interval(lo, hi))
+    pts = _samples(rng, lo, hi)
+    with np.errstate(all="ignore"):
+        vals = _NUMPY_UNARY[name](pts)
+    finite = np.isfinite(vals)
+    inside = (out.lo[:, None] <= vals) & (vals <= out.hi[:, None])
+    assert np.all(inside | ~finite), f"{name}: sampled value outside its interval"
+    assert np.all(out.lo <= out.hi)
+    if name in _MONOTONE:
+        # Ends are sampled, so the sampled range is the exact range up to a few ulps.
+        ok = np.all(finite, axis=1)
+        rng_width = vals[ok].max(axis=1) - vals[ok].min(axis=1)
+        width = out.hi[ok] - out.lo[ok]
+        scale_ = np.maximum(np.abs(vals[ok]).max(axis=1), 1e-300)
+        assert np.all(width <= rng_width * (1 + 1e-9) + 1e-12 * scale_ + 1e-290), name
+
+
+def test_trig_extrema_are_exact():
+    """sin/cos over boxes that contain an extremum reach exactly +-1 and are tight elsewhere."""
+    s = iv.sin(Interval(np.array([np.pi / 2 - 0.1, -np.pi / 2 - 0.1, 0.1]), np.array([np.pi / 2 + 0.1, -np.pi / 2 + 0.2, 0.2])))
+    assert s.hi[0] == 1.0 and s.lo[1] == -1.0
+    assert s.lo[0] == pytest.approx(np.sin(np.pi / 2 - 0.1), abs=1e-14)
+    assert s.lo[2] == pytest.approx(np.sin(0.1), abs=1e-14) and s.hi[2] == pytest.approx(np.sin(0.2), abs=1e-14)
+    c = iv.cos(Interval(np.array([-0.1, np.pi - 0.1, 2 * np.pi - 0.01]), np.array([0.2, np.pi + 0.05, 2 * np.pi + 0.01])))
+    assert c.hi[0] == 1.0 and c.lo[1] == -1.0 and c.hi[2] == 1.0
+    assert c.lo[0] == pytest.approx(np.cos(0.2), abs=1e-14)
+    wide = iv.sin(Interval(np.array([0.0]), np.array([7.0])))
+    assert wide.lo[0] == -1.0 and wide.hi[0] == 1.0
+
+
+def test_domain_errors_are_unbounded():
+    """Division by an interval containing 0, sqrt/log of negatives and tan across a pole claim nothing."""
+    a = Interval(np.array([1.0]), np.array([2.0]))
+    z = Interval(np.array([-0.1]), np.array([0.1]))
+    for out in (iv.div(a, z), iv.inv(z), iv.sqrt(z), iv.log(z), iv.tan(Interval(np.array([1.5]), np.array([1.6])))):
+        assert out.lo[0] == -np.inf and out.hi[0] == np.inf
+    assert iv.log1p(Interval(np.array([-1.5]), np.array([0.0]))).lo[0] == -np.inf
+    # Through a graph: sin(sqrt(x)) on x < 0 is undefined, so sin's [-1, 1] must not hide it.
+    x = ca.SX.sym("x")
+    prog = Program(ca.Function("f", [x], [ca.sin(ca.sqrt(x)) + 0 * ca.exp(x)]))
+    (out,) = program_bounds(prog, np.array([[-1.0], [1.0]]), np.array([[0.5], [2.0]]))
+    assert out.lo[0, 0, 0] == -np.inf and out.hi[0, 0, 0] == np.inf
+    assert np.isfinite(out.lo[1, 0, 0]) and out.lo[1, 0, 0] <= np.sin(1.0)
+
+
+def test_multiplication_signs_and_zero_times_inf():
+    """Products of intervals of every sign pattern enclose samples; 0 * inf is never a claim."""
+    rng = np.random.default_rng(RNG_SEED)
+    K = 2000
+    al, bl = rng.normal(0, 2, K), rng.normal(0, 2, K)
+    ah, bh = al + rng.exponential(1, K), bl + rng.exponential(1, K)
+    A, B = Interval(al, ah), Interval(bl, bh)
+    pa, pb = _samples(rng, al, ah), _samples(rng, bl, bh)
+    for fn, ref in ((iv.mul, np.multiply), (iv.add, np.add), (iv.sub, np.subtract), (iv.fmin, np.minimum), (iv.fmax, np.maximum)):
+        out = fn(A, B)
+        vals = ref(pa, pb)
+        assert np.all((out.lo[:, None] <= vals) & (vals <= out.hi[:, None])), fn.__name__
+    # Exact products of corners are attained: the interval is tight up to rounding.
+    m = iv.mul(A, B)
+    corners = np.stack([al * bl, al * bh, ah * bl, ah * bh])
+    assert np.allclose(m.lo, corners.min(0), rtol=1e-15, atol=1e-300)
+    inf = iv.mul(Interval(np.array([0.0]), np.array([1.0])), Interval(np.array([-np.inf]), np.array([np.inf])))
+    assert inf.lo[0] == -np.inf and inf.hi[0] == np.inf
+
+
+def test_rounding_is_outward():
+    """0.1 + 0.2 has no exact float: the interval must strictly contain the rounded result."""
+    s = iv.add(Interval(np.array([0.1])), Interval(np.array([0.2])))
+    assert s.lo[0] < 0.1 + 0.2 < s.hi[0]
+    from fractions import Fraction
+
+    exact = Fraction(0.1) + Fraction(0.2)
+    assert Fraction(float(s.lo[0])) <= exact <= Fraction(float(s.hi[0]))
+    p = iv.mul(Interval(np.array([1 / 3])), Interval(np.array([3.0])))
+    assert Fraction(float(p.lo[0])) <= Fraction(1 / 3) * 3 <= Fraction(float(p.hi[0]))
+
+
+def _graph_cases():
+    """SX expressions of one and two variables covering every op, with their domains."""
+    x = ca.SX.sym("x", 2)
+    a, b = x[0], x[1]
+    return x, [
+        ("div", a / b, (-3, 3), (0.5, 4)),
+        ("div_neg", a / b, (-3, 3), (-4, -0.5)),
+        ("constpow3", a**3, (-2, 2), (0, 1)),
+        ("constpow2.5", a**2.5, (0, 3), (0, 1)),
+        ("constpow-2", a ** (-2), (0.2, 3), (0, 1)),
+        ("pow", a**b, (0.1, 3), (-2, 2)),
+        ("fmin", ca.fmin(a, b), (-2, 2), (-2, 2)),
+        ("fmax", ca.fmax(a, b), (-2, 2), (-2, 2)),
+        ("mix", ca.sin(a) * ca.exp(-b * b) + ca.tanh(a * b) - ca.log1p(b * b) / (2 + ca.cos(a)), (-4, 4), (-3, 3)),
+        ("sq_fabs", ca.fabs(a) * b**2 - ca.sqrt(1 + a * a), (-2, 2), (-2, 2)),
+    ]
+
+
+@pytest.mark.parametrize("case", range(len(_graph_cases()[1])))
+def test_graph_walk_encloses_samples(case):
+    """The interval walk of a CasADi graph encloses the float walk at sampled points of each box."""
+    x, cases = _graph_cases()
+    name, expr, (a0, a1), (b0, b1) = cases[case]
+    prog = Program(ca.Function("f", [x], [expr]))
+    rng = np.random.default_rng(case)
+    K = 300
+    c = np.stack([rng.uniform(a0, a1, K), rng.uniform(b0, b1, K)], axis=1)
+    w = rng.uniform(0, 0.3, (K, 2)) * np.array([a1 - a0, b1 - b0])
+    lo, hi = np.maximum(c - w, [a0, b0]), np.minimum(c + w, [a1, b1])
+    (out,) = program_bounds(prog, lo, hi)
+    pts = np.clip(lo[:, None, :] + (hi - lo)[:, None, :] * rng.random((K, 40, 2)), lo[:, None, :], hi[:, None, :])
+    vals = evaluate_numpy(prog, pts.reshape(-1, 2))[0].reshape(K, 40)
+    assert np.all((out.lo[:, 0, 0, None] <= vals) & (vals <= out.hi[:, 0, 0, None])), name
+
+
+def test_system_bounds_enclose_f_g_h():
+    """Interval bounds of f, g, h, grad h of a catalog system enclose its float evaluation."""
+    system = get_system("inverted_pendulum")
+    rng = np.random.default_rng(5)
+    K = 200
+    c = system.sample_box(rng, K)
+    lo, hi = c - 0.1, c + 0.1
+    b = iv.fgh_bounds(system, lo, hi)
+    pts = np.clip(lo[:, None, :] + 0.2 * rng.random((K, 30, 2)), lo[:, None, :], hi[:, None, :])
+    ev = system.evaluate(pts.reshape(-1, 2))
+    for key, arr in ev.items():
+        arr = arr.reshape((K, 30) + arr.shape[1:])
+        blo = np.expand_dims(b[key].lo, 1)
+        bhi = np.expand_dims(b[key].hi, 1)
+        assert np.all((blo <= arr) & (arr <= bhi)), key
+
+
+# ---------------------------------------------------------------- the network in matrix form
+
+
+def _random_barrier(system, activation, seed, scale_weights=1.5):
+    torch.manual_seed(seed)
+    barrier = NeuralBarrier(system, hidden=(16, 16), activation=activation)
+    with torch.no_grad():
+        for layer in barrier.mlp.layers:
+            layer.weight.mul_(scale_weights)
+            layer.bias.uniform_(-1, 1)
+    return barrier
+
+
+def _torch_value_jacobian_hessian(barrier, x):
+    xt = torch.as_tensor(x, dtype=torch.float64)
+    net = lambda z: barrier.network(z[None])[0]  # noqa: E731
+    vals = barrier.network(xt).detach().numpy()
+    jac = np.stack([torch.autograd.functional.jacobian(net, xi).numpy() for xi in xt])
+    hess = np.stack([torch.autograd.functional.hessian(net, xi).numpy() for xi in xt[:60]])
+    return vals, jac, hess
+
+
+@pytest.mark.parametrize(
+    "system_name, activation, periodic",
+    [
+        ("double_integrator", "tanh", False),
+        ("double_integrator", "softplus", False),
+        ("inverted_pendulum", "silu", False),
+        ("inverted_pendulum", "tanh", True),
+        ("inverted_pendulum", "softplus", True),
+        ("inverted_pendulum", "silu", True),
+    ],
+)
+def test_network_bounds_enclose_torch(system_name, activation, periodic):
+    """Value, Jacobian and Hessian bounds of the MLP enclose torch's values and autograd derivatives."""
+    system = get_system(system_name)
+    if periodic:
+        from dataclasses import replace
+
+        system = replace(system, periodic=(True, False))
+    barrier = _random_barrier(system, activation, seed=7)
+    rng = np.random.default_rng(11)
+    K = 60
+    c = system.sample_box(rng, K)
+    w = rng.uniform(0, 0.2, (K, system.n)) * (system.hi - system.lo)
+    lo, hi = c - w, c + w
+    N, J, H = network_bounds(barrier, lo, hi, order=2)
+    for rep in range(4):
+        x = np.clip(lo + (hi - lo) * rng.random((K, system.n)), lo, hi)
+        vals, jac, hess = _torch_value_jacobian_hessian(barrier, x)
+        assert np.all((N.lo <= vals) & (vals <= N.hi))
+        assert np.all((J.lo <= jac) & (jac <= J.hi))
+        assert np.all((H.lo[:60] <= hess) & (hess <= H.hi[:60]))
+    # Small boxes give narrow value bounds (the bound is not absurdly loose).
+    mid = 0.5 * (lo + hi)
+    N0, J0 = network_bounds(barrier, mid - 1e-6, mid + 1e-6, order=1)
+    assert np.all(N0.hi - N0.lo < 1e-3 * (1 + np.abs(N0.hi)))
+
+
+@pytest.mark.parametrize("activation", ["tanh", "softplus", "silu"])
+def test_barrier_bounds_enclose_condition(activation):
+    """h_theta, grad h_theta and every c_v bounds (natural and mean-value) enclose barrier.evaluate."""
+    system = get_system("double_integrator")
+    barrier = _random_barrier(system, activation, seed=3, scale_weights=1.0)
+    rng = np.random.default_rng(2)
+    K = 300
+    c = system.sample_box(rng, K)
+    w = 10.0 ** rng.uniform(-4, -0.5, (K, 1)) * np.ones((1, 2))
+    lo, hi = c - w, c + w
+    for mv in (False, True):
+        bb = barrier_bounds(barrier, lo, hi, mean_value=mv)
+        for rep in range(5):
+            x = np.clip(lo + (hi - lo) * rng.random((K, 2)), lo, hi)
+            ev = barrier.evaluate(x)
+            assert np.all(bb.h_theta.contains(ev["h_theta"]))
+            assert np.all(bb.c_v.contains(ev["c_v"]))
+            assert np.all(bb.c_lower <= ev["c"])
+        mid_ev = barrier.evaluate(bb.mid)
+        assert np.all(bb.mid_h_theta.contains(mid_ev["h_theta"]))
+        assert np.all(bb.mid_c_v.contains(mid_ev["c_v"]))
+    # On small boxes the mean-value form is tighter than the natural form.
+    small = w[:, 0] < 1e-3
+    nat = barrier_bounds(barrier, lo, hi, mean_value=False)
+    mvf = barrier_bounds(barrier, lo, hi, mean_value=True)
+    assert np.all(mvf.c_v.hi - mvf.c_v.lo <= nat.c_v.hi - nat.c_v.lo + 1e-12)
+    assert np.median((mvf.c_v.hi - mvf.c_v.lo)[small] / (nat.c_v.hi - nat.c_v.lo)[small]) < 0.9
+
+
+def test_analytic_barrier_bounds_enclose_condition():
+    """The graph walk of an AnalyticBarrier encloses its float evaluation, periodic-looking terms included."""
+    system = get_system("inverted_pendulum")
+    x = system.x
+    barrier = AnalyticBarrier(system, 0.5 - x[0] ** 2 - 0.3 * ca.sin(x[0]) * x[1] - x[1] ** 2 + 0.1 * ca.cos(3 * x[1]))
+    rng = np.random.default_rng(9)
+    K = 300
+    c = system.sample_box(rng, K)
+    w = 10.0 ** rng.uniform(-4, -0.5, (K, 1)) * np.ones((1, 2))
+    bb = barrier_bounds(barrier, c - w, c + w)
+    for rep in range(5):
+        pts = np.clip(c - w + 2 * w * rng.random((K, 2)), c - w, c + w)
+        ev = barrier.evaluate(pts)
+        assert np.all(bb.h_theta.contains(ev["h_theta"]))
+        assert np.all(bb.c_v.contains(ev["c_v"]))
