@@ -1,0 +1,105 @@
+"""Lie derivatives of a barrier and its CasADi expression, shared by every filter.
+
+Both barrier kinds (``NeuralBarrier`` and ``AnalyticBarrier``) come in; the
+filters only ever see h_theta, L_f h_theta and L_g h_theta.  The SX rebuild of
+the network is kept here (not imported from ``certify/``) because
+``pcbf_verify/`` must not depend on the certifier.
+"""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+
+from pcbf_verify.errors import InputError
+
+
+def _is_neural(barrier) -> bool:
+    return hasattr(barrier, "h_and_grad") and hasattr(barrier, "mlp")
+
+
+def value_and_gradient(barrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+    """Return h_theta (N,), grad h_theta (N, n) and the system values {f, g, h, grad_h} at x (N, n)."""
+    system = barrier.system
+    x = np.asarray(x, dtype=float).reshape(-1, system.n)
+    if not np.all(np.isfinite(x)):
+        raise InputError("state contains NaN or inf; the filter needs finite states")
+    ev = system.evaluate(x)
+    if _is_neural(barrier):
+        import torch
+
+        sv = {k: torch.as_tensor(v, dtype=torch.float64) for k, v in ev.items()}
+        h_theta, grad = barrier.h_and_grad(torch.as_tensor(x, dtype=torch.float64), sv)
+        return h_theta.detach().numpy(), grad.detach().numpy(), ev
+    if hasattr(barrier, "program"):
+        from pcbf_verify.graph import evaluate_numpy
+
+        h, grad = evaluate_numpy(barrier.program, x)
+        return h[:, 0, 0], grad[:, :, 0], ev
+    raise InputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
+
+
+def lie_derivatives(barrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Return h_theta (N,), L_f h_theta (N,) and L_g h_theta (N, m) at states x (N, n)."""
+    h_theta, grad, ev = value_and_gradient(barrier, x)
+    lf = np.einsum("ni,ni->n", grad, ev["f"])
+    lg = np.einsum("ni,nim->nm", grad, ev["g"])
+    return h_theta, lf, lg
+
+
+def _activation_sx(name: str, z):
+    if name == "tanh":
+        return ca.tanh(z)
+    if name == "softplus":
+        # log(1 + e^z) without overflow: max(z, 0) + log1p(exp(-|z|)).
+        return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
+    if name == "silu":
+        return z / (1 + ca.exp(-z))
+    raise InputError(f"activation '{name}' has no CasADi rebuild (supported: tanh, softplus, silu)")
+
+
+def barrier_expression(barrier, x: ca.SX | None = None) -> ca.SX:
+    """Return h_theta as a scalar SX expression of the system symbol (or of ``x`` when given)."""
+    system = barrier.system
+    if _is_neural(barrier):
+        xs = system.x
+        center = barrier.center.detach().numpy()
+        scale = barrier.scale.detach().numpy()
+        feats = []
+        for i, periodic in enumerate(barrier.periodic):
+            if periodic:
+                feats += [ca.sin(xs[i]), ca.cos(xs[i])]
+            else:
+                feats.append((xs[i] - center[i]) / scale[i])
+        z = ca.vertcat(*feats)
+        weights = barrier.weights()
+        for k, (W, b) in enumerate(weights):
+            z = ca.mtimes(ca.DM(W), z) + ca.DM(b)
+            if k < len(weights) - 1:
+                z = _activation_sx(barrier.activation, z)
+        expr = system.h - z[0] ** 2
+    elif hasattr(barrier, "expression"):
+        expr = barrier.expression
+    else:
+        raise InputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
+    if x is not None:
+        expr = ca.substitute(expr, system.x, x)
+    return expr
+
+
+def barrier_function(barrier) -> ca.Function:
+    """Return the CasADi Function x -> h_theta(x) (callable on SX, MX or numbers)."""
+    return ca.Function("h_theta", [barrier.system.x], [barrier_expression(barrier)])
+
+
+def polytope_interval(A: np.ndarray, b: np.ndarray) -> tuple[float, float]:
+    """Return [lo, hi] of a one-dimensional polytope {u : A u <= b}."""
+    a = np.asarray(A, dtype=float).ravel()
+    b = np.asarray(b, dtype=float).ravel()
+    lo, hi = -np.inf, np.inf
+    for ai, bi in zip(a, b):
+        if ai > 0:
+            hi = min(hi, bi / ai)
+        elif ai < 0:
+            lo = max(lo, bi / ai)
+    return lo, hi

@@ -1,0 +1,327 @@
+"""Closed-loop simulation of safety filters: fixed-step RK4, zero-order hold, batches of trajectories.
+
+Integration error and tolerance.  Every control step is integrated twice from
+the same state with the same held input: with the configured RK4 step and with
+half of it.  Their difference (times 16/15, the Richardson estimate of the
+coarse step's local error) is the step's error estimate; summing it along a
+trajectory gives E, an estimate of the global state error that ignores the
+growth of errors through the dynamics (so it is an estimate, not a proof).
+
+A trajectory counts as leaving C only when h_theta < -tol, with
+tol = tol_int + tol_zoh:
+  tol_int = max |grad h_theta| * E            (integration error in h_theta)
+  tol_zoh = dt/2 * max_k |hdot(x_k+1, u_k) - hdot(x_k, u_k)|
+            (the filter meets hdot + alpha(h) >= 0 only at the sampling instants;
+             between them hdot drifts, by at most this much, so h can dip by
+             ~ M dt^2 / 2 with M the drift rate)
+Both terms are reported separately; S uses the same rule with h.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from pcbf_verify.filters.base import clip_to_box
+from pcbf_verify.filters.lie import value_and_gradient
+
+
+# --- desired inputs -------------------------------------------------------------
+
+
+class BangBang:
+    """Piecewise-constant u_des: ``levels[k]`` on [k T, (k+1) T), then ``tail(x)`` (default 0)."""
+
+    def __init__(self, system, levels: list | None = None, period: float = 2.0, tail: Callable | None = None):
+        self.system = system
+        if levels is None:
+            if not system.inputs.is_box:
+                raise ValueError("default bang-bang levels need a box U; pass levels")
+            hi, lo = system.inputs.hi, system.inputs.lo
+            levels = [hi, lo, hi]
+        self.levels = [np.broadcast_to(np.asarray(v, dtype=float), (system.m,)) for v in levels]
+        self.period = float(period)
+        self.tail = tail
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        k = int(np.floor(t / self.period + 1e-12))
+        if k < len(self.levels):
+            return np.tile(self.levels[k], (len(x), 1))
+        if self.tail is None:
+            return np.zeros((len(x), self.system.m))
+        return np.asarray(self.tail(x), dtype=float).reshape(len(x), self.system.m)
+
+
+def lecture_reference(system) -> BangBang:
+    """Return the lecture's u_des for pendulum_lqr: +3, -3, +3 on 2 s each, then m l^2(-(g/l) sin x1 - [1.5 1.5] x)."""
+    p = system.params
+    if not {"mass", "length", "gravity"} <= set(p):
+        raise ValueError("the lecture's u_des needs a pendulum with mass, length and gravity parameters")
+    u_max = float(system.inputs.hi[0])
+    ml2, gl = p["mass"] * p["length"] ** 2, p["gravity"] / p["length"]
+
+    def tail(x):
+        return ml2 * (-gl * np.sin(x[:, 0]) - 1.5 * x[:, 0] - 1.5 * x[:, 1])
+
+    return BangBang(system, levels=[u_max, -u_max, u_max], period=2.0, tail=tail)
+
+
+class RandomVertices:
+    """Piecewise-constant random u_des: a random vertex of U per trajectory, renewed every ``hold`` s."""
+
+    def __init__(self, system, count: int, t_final: float, hold: float = 0.5, seed: int = 0):
+        rng = np.random.default_rng(seed)
+        self.hold = float(hold)
+        segments = int(np.ceil(t_final / hold)) + 1
+        V = system.inputs.vertices
+        self.table = V[rng.integers(0, len(V), size=(count, segments))]  # (count, segments, m)
+
+    def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
+        if len(x) != len(self.table):
+            raise ValueError(f"RandomVertices was drawn for {len(self.table)} trajectories, got {len(x)}")
+        k = min(int(np.floor(t / self.hold + 1e-12)), self.table.shape[1] - 1)
+        return self.table[:, k, :]
+
+
+# --- sampling ----------------------------------------------------------------
+
+
+def sample_in_set(
+    system, value: Callable[[np.ndarray], np.ndarray], count: int, rng: np.random.Generator,
+    level: float = 0.0, box: tuple | None = None, max_rounds: int = 200,
+) -> np.ndarray:
+    """Return ``count`` uniform samples of {value >= level} by rejection from a box (default: S's box)."""
+    lo, hi = box if box is not None else system.safe_set_bounds()
+    lo, hi = np.asarray(lo, dtype=float), np.asarray(hi, dtype=float)
+    found: list[np.ndarray] = []
+    have = 0
+    for _ in range(max_rounds):
+        cand = lo + (hi - lo) * rng.random((max(4 * count, 256), system.n))
+        keep = cand[np.asarray(value(cand)) >= level]
+        found.append(keep)
+        have += len(keep)
+        if have >= count:
+            return np.vstack(found)[:count]
+    raise ValueError(f"rejection sampling found only {have} of {count} points in the set (is it empty?)")
+
+
+# --- integration ---------------------------------------------------------------
+
+
+_FG_CACHE: dict[int, tuple] = {}
+
+
+def _fg_program(system):
+    """Return a graph program for x -> (f, g) only (the simulation never needs h inside RK4)."""
+    key = id(system)
+    if key not in _FG_CACHE or _FG_CACHE[key][0] is not system:
+        import casadi as ca
+
+        from pcbf_verify.graph import Program
+
+        fn = ca.Function("fg", [system.x], [ca.densify(system.f), ca.densify(system.g)])
+        _FG_CACHE[key] = (system, Program(fn))
+    return _FG_CACHE[key][1]
+
+
+def vector_field(system, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Return f(x) + g(x) u for batches x (N, n), u (N, m)."""
+    from pcbf_verify.graph import evaluate_numpy
+
+    f, g = evaluate_numpy(_fg_program(system), x)
+    return f[:, :, 0] + np.einsum("nij,nj->ni", g, u)
+
+
+def rk4_step(system, x: np.ndarray, u: np.ndarray, h: float, t: float, disturbance=None) -> np.ndarray:
+    """Return one RK4 step of x' = f + g u (+ d(t, x)) with u held, for a batch."""
+
+    def rhs(tt, z):
+        dz = vector_field(system, z, u)
+        return dz if disturbance is None else dz + disturbance(tt, z)
+
+    k1 = rhs(t, x)
+    k2 = rhs(t + h / 2, x + h / 2 * k1)
+    k3 = rhs(t + h / 2, x + h / 2 * k2)
+    k4 = rhs(t + h, x + h * k3)
+    return x + h / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
+
+
+def _integrate(system, x, u, dt, substeps, t, disturbance):
+    h = dt / substeps
+    for j in range(substeps):
+        x = rk4_step(system, x, u, h, t + j * h, disturbance)
+    return x
+
+
+@dataclass
+class SimulationResult:
+    """Trajectories of one filter and the closed-loop figures computed from them."""
+
+    name: str
+    t: np.ndarray  # (T+1,)
+    x: np.ndarray  # (N, T+1, n)
+    u: np.ndarray  # (N, T, m)
+    u_des: np.ndarray  # (N, T, m)
+    h_theta: np.ndarray  # (N, T+1)
+    h: np.ndarray  # (N, T+1)
+    mode: np.ndarray  # (N, T) str
+    feasible: np.ndarray  # (N, T)
+    step_time: np.ndarray  # (N, T) seconds
+    figures: dict = field(default_factory=dict)
+
+    def row(self) -> dict:
+        """Return the comparison-table row of this filter (plain JSON-able numbers)."""
+        keys = ("left_C", "left_S", "left_true_S", "min_h_theta", "mean_deviation", "mean_step_ms", "max_step_ms")
+        return {"filter": self.name, **{k: self.figures[k] for k in keys}}
+
+
+def simulate(
+    system,
+    filt,
+    u_des: Callable[[float, np.ndarray], np.ndarray],
+    x0: np.ndarray,
+    t_final: float,
+    dt: float = 0.01,
+    substeps: int = 1,
+    disturbance: Callable[[float, np.ndarray], np.ndarray] | None = None,
+    safety=None,
+    name: str | None = None,
+) -> SimulationResult:
+    """Simulate a filter in closed loop from every row of x0; return trajectories and figures.
+
+    ``safety`` is the barrier whose set C is checked (default: the filter's ``barrier``);
+    ``disturbance(t, x)`` is added to x' when given.
+    """
+    x0 = np.atleast_2d(np.asarray(x0, dtype=float))
+    if x0.shape[1] != system.n or not np.all(np.isfinite(x0)):
+        raise ValueError(f"initial states must be finite with {system.n} columns")
+    if dt <= 0 or t_final <= 0 or substeps < 1:
+        raise ValueError("simulate needs dt > 0, t_final > 0 and substeps >= 1")
+    safety = safety if safety is not None else getattr(filt, "barrier", None)
+    if hasattr(filt, "reset"):
+        filt.reset()
+    N, n, m = len(x0), system.n, system.m
+    T = int(round(t_final / dt))
+    t = dt * np.arange(T + 1)
+    X = np.empty((N, T + 1, n))
+    U = np.empty((N, T, m))
+    UD = np.empty((N, T, m))
+    mode = np.empty((N, T), dtype=object)
+    feas = np.empty((N, T), dtype=bool)
+    times = np.empty((N, T))
+    err = np.zeros((N, T))
+    X[:, 0] = x0
+    x = x0.copy()
+    for k in range(T):
+        ud = np.asarray(u_des(t[k], x), dtype=float).reshape(N, m)
+        start = time.perf_counter()
+        res = filt(x, ud, t[k])
+        wall = (time.perf_counter() - start) / N
+        # Filters report their own per-state time; fall back to wall time per state.
+        times[:, k] = res.solve_time if res.solve_time is not None else wall
+        u = clip_to_box(system, np.asarray(res.u, dtype=float))
+        x_next = _integrate(system, x, u, dt, substeps, t[k], disturbance)
+        x_fine = _integrate(system, x, u, dt, 2 * substeps, t[k], disturbance)
+        err[:, k] = np.linalg.norm(x_next - x_fine, axis=1) * 16 / 15
+        U[:, k], UD[:, k], mode[:, k], feas[:, k] = u, ud, res.mode, res.feasible
+        x = x_next
+        X[:, k + 1] = x
+        if not np.all(np.isfinite(x)):
+            raise FloatingPointError(f"simulation of '{name or filt.name}' diverged at t = {t[k + 1]:.3f}")
+    result = SimulationResult(
+        name=name or getattr(filt, "name", type(filt).__name__),
+        t=t, x=X, u=U, u_des=UD, h_theta=np.zeros((N, T + 1)), h=np.zeros((N, T + 1)),
+        mode=mode, feasible=feas, step_time=times,
+    )
+    _summarize(result, system, safety, err, dt, disturbance)
+    return result
+
+
+def _hdot_drift(grad: np.ndarray, system, x: np.ndarray, u: np.ndarray, N: int, T: int) -> np.ndarray:
+    """Return |hdot(x_k+1, u_k) - hdot(x_k, u_k)| (N, T) for per-point gradients grad (N, T+1, n)."""
+    n, m = system.n, system.m
+    xs = x.reshape(-1, n)
+    ev = system.evaluate(xs)
+    f = ev["f"].reshape(N, T + 1, n)
+    g = ev["g"].reshape(N, T + 1, n, m)
+    xdot_now = f[:, :-1] + np.einsum("ntij,ntj->nti", g[:, :-1], u)
+    xdot_next = f[:, 1:] + np.einsum("ntij,ntj->nti", g[:, 1:], u)
+    hd_now = np.einsum("nti,nti->nt", grad[:, :-1], xdot_now)
+    hd_next = np.einsum("nti,nti->nt", grad[:, 1:], xdot_next)
+    return np.abs(hd_next - hd_now)
+
+
+def _tolerance(value, grad, system, result, err, dt) -> tuple[np.ndarray, np.ndarray]:
+    """Return the per-trajectory integration and ZOH tolerances for a function with values/gradients on the states.
+
+    Both are taken over the trajectory up to one step after it first has value < 0:
+    the error that matters is the one made where the set is left, and a trajectory
+    that has already left by far must not inflate its own tolerance.
+    """
+    N, T1, n = result.x.shape
+    T = T1 - 1
+    below = value < 0
+    first = np.where(below.any(axis=1), below.argmax(axis=1), T)
+    stop = np.minimum(first + 1, T)  # steps 0..stop-1 lead up to the exit
+    steps = np.arange(T)[None, :] < stop[:, None]
+    states = np.arange(T1)[None, :] <= stop[:, None]
+    with np.errstate(all="ignore"):
+        gnorm = np.where(states, np.linalg.norm(grad, axis=2), 0.0)
+        E = np.where(steps, err, 0.0).sum(axis=1)
+        tol_int = np.nan_to_num(np.max(gnorm, axis=1) * E, nan=0.0, posinf=0.0)
+        drift = np.where(steps, _hdot_drift(grad, system, result.x, result.u, N, T), 0.0)
+        tol_zoh = np.nan_to_num(0.5 * dt * drift.max(axis=1), nan=0.0, posinf=0.0)
+    return tol_int, tol_zoh
+
+
+def _summarize(result: SimulationResult, system, safety, err, dt, disturbance) -> None:
+    N, T1, n = result.x.shape
+    xs = result.x.reshape(-1, n)
+    ev = system.evaluate(xs)
+    h = ev["h"].reshape(N, T1)
+    grad_h = ev["grad_h"].reshape(N, T1, n)
+    E = err.sum(axis=1)  # per trajectory
+    tol_S_int, tol_S_zoh = _tolerance(h, grad_h, system, result, err, dt)
+    tol_S = tol_S_int + tol_S_zoh
+    if safety is not None:
+        ht, grad_t, _ = value_and_gradient(safety, xs)
+        ht, grad_t = ht.reshape(N, T1), grad_t.reshape(N, T1, n)
+        tol_C_int, tol_C_zoh = _tolerance(ht, grad_t, system, result, err, dt)
+        tol_C = tol_C_int + tol_C_zoh
+        left_C = np.any(~(ht >= -tol_C[:, None]), axis=1)
+    else:
+        ht = np.full((N, T1), np.nan)
+        tol_C_int = tol_C_zoh = tol_C = np.full(N, np.nan)
+        left_C = np.zeros(N, dtype=bool)
+    result.h_theta, result.h = ht, h
+    left_S = np.any(~(h >= -tol_S[:, None]), axis=1)  # NaN/-inf counts as leaving
+    true_safe = system.in_true_safe_set(xs).reshape(N, T1)
+    dev = np.linalg.norm(result.u - result.u_des, axis=2)
+    started_in_C = ht[:, 0] >= 0 if safety is not None else np.ones(N, dtype=bool)
+    modes, counts = np.unique(result.mode.astype(str), return_counts=True)
+    result.figures = {
+        "trajectories": int(N),
+        "steps": int(T1 - 1),
+        "dt": float(dt),
+        "disturbed": disturbance is not None,
+        "left_C": float(left_C.mean()),
+        "left_C_from_inside": float(left_C[started_in_C].mean()) if started_in_C.any() else None,
+        "left_S": float(left_S.mean()),
+        "left_true_S": float(np.any(~true_safe, axis=1).mean()),
+        "min_h_theta": float(np.min(ht)) if safety is not None else None,
+        "min_h": float(h.min()),
+        "mean_deviation": float(dev.mean()),
+        "mean_step_ms": float(1e3 * result.step_time.mean()),
+        "max_step_ms": float(1e3 * result.step_time.max()),
+        "integration_error_max_step": float(err.max()),
+        "integration_error_sum_max": float(E.max()),
+        "tolerance_C_integration": float(np.nanmax(tol_C_int)),
+        "tolerance_C_zoh": float(np.nanmax(tol_C_zoh)),
+        "tolerance_C": float(np.nanmax(tol_C)),
+        "tolerance_S": float(tol_S.max()),
+        "infeasible_steps": int(np.sum(~result.feasible)),
+        "modes": {str(k): int(v) for k, v in zip(modes, counts)},
+    }
