@@ -9,6 +9,8 @@ from __future__ import annotations
 import math
 import os
 import tempfile
+import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +112,8 @@ class LoadedModel:
 
 
 def _fail(path, message: str):
-    raise InputError(f"{path}: {message}")
+    # One line, always: a message built from a library's exception may span several.
+    raise InputError(" ".join(f"{path}: {message}".split()))
 
 
 def _read(path: Path) -> dict:
@@ -118,13 +121,24 @@ def _read(path: Path) -> dict:
         _fail(path, "no such file")
     if not path.is_file():
         _fail(path, "not a regular file")
+    if path.stat().st_size == 0:
+        _fail(path, "not a readable pcbf-verify model file (the file is empty)")
     try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
+        with warnings.catch_warnings():
+            # torch warns about foreign pickle protocols; the refusal below says what matters.
+            warnings.simplefilter("ignore")
+            payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # truncated zip, foreign pickle, refused global: all one line
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        if "weights_only" in str(exc) or "Unsupported global" in str(exc) or "GLOBAL" in str(exc):
+        text = str(exc)
+        first = text.strip().splitlines()[0] if text.strip() else ""
+        reason = f"{type(exc).__name__}: {first[:160]}" if first else type(exc).__name__
+        if "weights_only" in text or "Unsupported global" in text or "GLOBAL" in text:
             reason = "the file contains Python objects other than tensors and plain types (refused, not executed)"
-        _fail(path, f"not a readable pcbf-verify model file ({reason[:200]})")
+        elif "central directory" in text or "PytorchStreamReader" in text:
+            reason = "truncated or corrupt archive"
+        elif not zipfile.is_zipfile(path):
+            reason = f"not a torch archive; {reason}"
+        _fail(path, f"not a readable pcbf-verify model file ({reason})")
     if not isinstance(payload, dict):
         _fail(path, f"not a pcbf-verify model file (top level is {type(payload).__name__}, expected a dict)")
     return payload
@@ -141,7 +155,7 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
     if payload.get("format") != FORMAT_TAG:
         _fail(path, f"wrong format tag {payload.get('format')!r} (expected {FORMAT_TAG!r})")
     version = payload.get("version")
-    if version != FORMAT_VERSION:
+    if type(version) is not int or version != FORMAT_VERSION:  # True == 1 and 1.0 == 1 are not versions
         _fail(path, f"unsupported format version {version!r} (this pcbf-verify reads version {FORMAT_VERSION})")
     missing = [k for k in REQUIRED_KEYS if k not in payload]
     if missing:
@@ -168,8 +182,12 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
     if not isinstance(arch, dict):
         _fail(path, "architecture must be a dict")
     hidden = arch.get("hidden")
-    if not isinstance(hidden, list) or not hidden or not all(isinstance(w, int) and 0 < w <= 4096 for w in hidden):
-        _fail(path, "architecture.hidden must be a non-empty list of layer widths (1..4096)")
+    if (
+        not isinstance(hidden, list)
+        or not 0 < len(hidden) <= 64
+        or not all(type(w) is int and 0 < w <= 4096 for w in hidden)
+    ):
+        _fail(path, "architecture.hidden must be a list of 1..64 layer widths (each 1..4096)")
     if arch.get("activation") not in ACTIVATIONS:
         _fail(path, f"architecture.activation must be one of {sorted(ACTIVATIONS)}")
     periodic = arch.get("periodic", [False] * built.n)
@@ -189,23 +207,32 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
         alpha_obj = Alpha(gamma=float(alpha.get("gamma", float("nan"))), kind=alpha.get("kind", "linear"))
     except (TypeError, ValueError) as exc:
         _fail(path, f"alpha: {exc}")
-    barrier = NeuralBarrier(built, hidden=tuple(hidden), activation=arch["activation"], alpha=alpha_obj)
     state = payload["state_dict"]
     if not isinstance(state, dict):
         _fail(path, "state_dict must be a dict of tensors")
-    expected = barrier.mlp.state_dict()
+    # Shapes are checked against the architecture before any network is allocated, so a
+    # file that claims huge layers it does not contain is refused without using the memory.
+    in_features = sum(2 if p else 1 for p in built.periodic)
+    if arch.get("in_features", in_features) != in_features:
+        _fail(path, f"architecture.in_features is {arch.get('in_features')!r}, the system's features need {in_features}")
+    sizes = [in_features, *hidden, 1]
+    expected = {}
+    for i, (a, b) in enumerate(zip(sizes[:-1], sizes[1:])):
+        expected[f"layers.{i}.weight"] = (b, a)
+        expected[f"layers.{i}.bias"] = (b,)
     if set(state) != set(expected):
-        extra = sorted(set(state) - set(expected))
+        extra = sorted(map(str, set(state) - set(expected)))
         lost = sorted(set(expected) - set(state))
         _fail(path, f"state_dict keys disagree with the architecture (missing {lost[:3]}, unexpected {extra[:3]})")
-    for key, ref_tensor in expected.items():
+    for key, shape in expected.items():
         tensor = state[key]
         if not isinstance(tensor, torch.Tensor):
             _fail(path, f"state_dict[{key!r}] is not a tensor")
-        if tuple(tensor.shape) != tuple(ref_tensor.shape):
-            _fail(path, f"state_dict[{key!r}] has shape {tuple(tensor.shape)}, architecture needs {tuple(ref_tensor.shape)}")
+        if tuple(tensor.shape) != shape:
+            _fail(path, f"state_dict[{key!r}] has shape {tuple(tensor.shape)}, architecture needs {shape}")
         if not tensor.is_floating_point() or not torch.isfinite(tensor).all():
             _fail(path, f"state_dict[{key!r}] has non-finite or non-float weights")
+    barrier = NeuralBarrier(built, hidden=tuple(hidden), activation=arch["activation"], alpha=alpha_obj)
     barrier.mlp.load_state_dict({k: v.to(torch.float64) for k, v in state.items()})
     barrier.center.copy_(torch.tensor(norm["center"], dtype=torch.float64))
     barrier.scale.copy_(torch.tensor(norm["scale"], dtype=torch.float64))
