@@ -1,0 +1,189 @@
+"""The interval proof: known-valid barriers are proved, known-invalid ones refuted, budgets and guards hold."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+import scipy.linalg
+import torch
+
+from certify.prove import prove, prove_edge
+from pcbf_verify.barrier import AnalyticBarrier, NeuralBarrier
+from pcbf_verify.errors import InputError
+from pcbf_verify.systems import get_system
+
+K_GAIN = np.array([-1.0, -1.5])  # u = K x makes the double integrator stable (poles -0.5, -1)
+
+
+def _lyapunov(K: np.ndarray) -> np.ndarray:
+    """P with A_cl^T P + P A_cl = -I for A_cl = [[0, 1], K]."""
+    A = np.array([[0.0, 1.0], K])
+    return scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(2))
+
+
+def _ellipse(system, P: np.ndarray, rho: float) -> AnalyticBarrier:
+    x = system.x
+    return AnalyticBarrier(system, rho - ca.mtimes([x.T, ca.DM(P), x]), name="lyapunov")
+
+
+def _double_integrator_barrier():
+    system = get_system("double_integrator")
+    P = _lyapunov(K_GAIN)
+    rho = 1.0 / float(K_GAIN @ np.linalg.solve(P, K_GAIN))  # max of (K x)^2 on x^T P x = rho is rho K P^-1 K^T
+    return system, _ellipse(system, P, rho), P, rho
+
+
+def _pendulum_barrier():
+    system = get_system("inverted_pendulum")
+    P = _lyapunov(K_GAIN)
+    Pinv = np.linalg.inv(P)
+    # On x^T P x <= rho: |theta| <= sqrt(rho Pinv_11) and |K x| <= sqrt(rho K Pinv K^T).
+    rho = 1.0 / (np.sqrt(Pinv[0, 0]) + np.sqrt(K_GAIN @ Pinv @ K_GAIN)) ** 2
+    return system, _ellipse(system, P, rho), P, rho
+
+
+def _check_inside_kernel(system, barrier, rng, count=20000):
+    """Independent truth: a valid barrier's set lies inside the analytic viability kernel."""
+    x = system.sample_box(rng, count)
+    inside = barrier.h(x) >= 0
+    assert inside.sum() > 100
+    assert np.all(system.in_kernel(x[inside]))
+
+
+def test_double_integrator_lyapunov_barrier_is_proved():
+    """h = rho - x^T P x with A_cl^T P + P A_cl = -I for u = K x and rho = 1 / (K P^-1 K^T).
+
+    Proof: on C = {x^T P x <= rho}, max (K x)^2 = rho K P^-1 K^T = 1, so u = K x is in U = [-1, 1];
+    grad h . (A x + B K x) = -x^T (A_cl^T P + P A_cl) x = |x|^2, hence
+    c(x) >= |x|^2 + gamma h(x) > 0 on C (|x|^2 > 0 off the origin, h = rho > 0 at it).
+    The ellipse lies well inside X = [-6, 6]^2, so h < 0 on the edge of X.
+    """
+    system, barrier, P, rho = _double_integrator_barrier()
+    res = prove(barrier)
+    assert res.status == "passed", res.summary
+    assert res.name == "proof" and not res.counterexamples
+    f = res.figures
+    assert f["undecided_boxes"] == 0 and f["proved_boxes"] > 0
+    assert f["proved_volume"] + f["outside_volume"] == pytest.approx(f["state_volume"], rel=1e-12)
+    assert 0 < f["c_lower_bound"] <= barrier.condition(np.zeros((1, 2)))[0]
+    assert len(res.artifacts["proved"]) == f["proved_boxes"] and len(res.artifacts["outside"]) == f["outside_boxes"]
+    assert f["boxes_evaluated"] >= f["proved_boxes"] + f["outside_boxes"]
+    edge = prove_edge(barrier)
+    assert edge.status == "passed", edge.summary
+    _check_inside_kernel(system, barrier, np.random.default_rng(0))
+    # Margins: the bound holds for m = 0.1 (c >= min(|x|^2 + h) > 0.17 on C) but not for
+    # m = 0.5, which the origin violates (c(0) = gamma rho = 0.295).
+    assert prove(barrier, margin=0.1).status == "passed"
+    refuted = prove(barrier, margin=0.5)
+    assert refuted.status == "failed"
+    cx = refuted.counterexamples[0]
+    assert cx.rechecked and cx.source == "proof" and cx.c < 0.5 and cx.h_theta >= 0
+
+
+def test_pendulum_feedback_linearized_barrier_is_proved():
+    """Inverted pendulum with u = -sin(theta) + K x on h = rho - x^T P x.
+
+    Proof: u cancels sin(theta), so the closed loop is the double integrator's A_cl and
+    grad h . x' = |x|^2 as above.  On C, |sin theta| <= |theta| <= sqrt(rho Pinv_11) and
+    |K x| <= sqrt(rho K Pinv K^T); rho = 1 / (sqrt(Pinv_11) + sqrt(K Pinv K^T))^2 makes
+    their sum <= 1, so u is in U and c >= |x|^2 + gamma h > 0 on C.  omega stays below 0.51 on C,
+    inside X's |omega| <= 1, so h < 0 on the edge.
+    """
+    system, barrier, P, rho = _pendulum_barrier()
+    res = prove(barrier)
+    assert res.status == "passed", res.summary
+    assert prove_edge(barrier).status == "passed"
+    _check_inside_kernel(system, barrier, np.random.default_rng(1))
+
+
+@pytest.mark.parametrize("name", ["double_integrator", "inverted_pendulum"])
+def test_safe_set_itself_is_refuted(name):
+    """h_theta = h is not a barrier: S is larger than the viability kernel (states moving fast toward a wall)."""
+    system = get_system(name)
+    barrier = AnalyticBarrier(system, system.h)
+    res = prove(barrier, max_seconds=30)
+    assert res.status == "failed", res.summary
+    cx = res.counterexamples[0]
+    assert cx.rechecked and cx.source == "proof"
+    # Independent re-evaluation through the system's own float path.
+    ev = barrier.evaluate(np.array([cx.x]))
+    assert ev["h_theta"][0] >= 0 and ev["c"][0] < 0
+    assert abs(ev["c"][0] - cx.c) < 1e-12
+
+
+def test_neural_barrier_with_zero_output_is_refuted():
+    """A NeuralBarrier whose last layer is zero has MLP = 0, so h_theta = h: refuted like h itself."""
+    system = get_system("double_integrator")
+    torch.manual_seed(0)
+    barrier = NeuralBarrier(system, hidden=(32, 32))
+    with torch.no_grad():
+        barrier.mlp.layers[-1].weight.zero_()
+        barrier.mlp.layers[-1].bias.zero_()
+    res = prove(barrier, max_seconds=30)
+    assert res.status == "failed"
+    cx = res.counterexamples[0]
+    ev = barrier.evaluate(np.array([cx.x]))
+    assert ev["h_theta"][0] >= 0 and ev["c"][0] < 0
+    # The point is outside the analytic kernel: a truth independent of both evaluators.
+    assert not system.in_kernel(np.array([cx.x]))[0]
+
+
+def test_set_touching_the_edge_fails_edge_check():
+    """h = 40 - p^2 - v^2 is positive at p = 6, |v| < 2: C reaches the edge of X = [-6, 6]^2."""
+    system = get_system("double_integrator")
+    x = system.x
+    barrier = AnalyticBarrier(system, 40 - x[0] ** 2 - x[1] ** 2)
+    res = prove_edge(barrier)
+    assert res.status == "failed", res.summary
+    cx = res.counterexamples[0]
+    assert cx.rechecked and np.isclose(np.max(np.abs(cx.x)), 6.0)
+    assert 40 - cx.x[0] ** 2 - cx.x[1] ** 2 >= 0
+
+
+def test_periodic_coordinates_have_no_edge():
+    """Along a periodic coordinate the edge rule does not apply; only the other faces are checked."""
+    from dataclasses import replace
+
+    system = replace(get_system("inverted_pendulum"), periodic=(True, False))
+    x = system.x
+    # Positive on the theta faces (theta = +-pi), negative on the omega faces.
+    barrier = AnalyticBarrier(system, 0.5 - 2 * x[1] ** 2)
+    res = prove_edge(barrier)
+    assert res.status == "passed", res.summary
+    assert {f["coordinate"] for f in res.figures["faces"]} == {"omega"}
+
+
+def test_budget_leaves_boxes_undecided():
+    """With too few boxes the proof is inconclusive, lists undecided boxes, and volumes add up."""
+    _, barrier, _, _ = _double_integrator_barrier()
+    fractions = []
+    res = prove(barrier, max_boxes=40, initial_splits=4, progress=lambda f, text: fractions.append(f))
+    assert res.status == "inconclusive"
+    f = res.figures
+    assert f["undecided_boxes"] > 0 and len(f["undecided"]) == min(f["undecided_boxes"], 200)
+    total = f["proved_volume"] + f["outside_volume"] + f["undecided_volume"]
+    assert total == pytest.approx(f["state_volume"], rel=1e-12)
+    assert fractions and all(0 <= a <= b <= 1 for a, b in zip(fractions, fractions[1:]))
+    # Undecided boxes must cover the parts of C not proved: the origin lies in C.
+    und = res.artifacts["undecided"]
+    prv = res.artifacts["proved"]
+    covered = lambda boxes, p: np.any(np.all((boxes[:, 0] <= p) & (p <= boxes[:, 1]), axis=1))  # noqa: E731
+    assert covered(und, np.zeros(2)) or covered(prv, np.zeros(2))
+
+
+def test_high_dimension_is_skipped():
+    """Above four states the proof is skipped with a reason, not attempted."""
+    system = get_system("quadrotor")
+    barrier = NeuralBarrier(system, hidden=(8,))
+    res = prove(barrier)
+    assert res.status == "skipped" and "12" in res.summary and "statistical" in res.summary
+    assert prove_edge(barrier).status == "skipped"
+
+
+@pytest.mark.parametrize("kwargs", [{"margin": float("nan")}, {"level": float("inf")}, {"max_boxes": 0}, {"batch": -1}, {"max_seconds": 0}])
+def test_bad_arguments_raise_input_error(kwargs):
+    """Bad arguments are an InputError (one line, exit code 2 in the CLI), never a traceback deeper down."""
+    _, barrier, _, _ = _double_integrator_barrier()
+    with pytest.raises(InputError):
+        prove(barrier, **kwargs)
