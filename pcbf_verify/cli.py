@@ -13,6 +13,7 @@ import math
 import os
 import sys
 import time
+import warnings
 from pathlib import Path
 from typing import Any, Callable
 
@@ -256,7 +257,10 @@ def _certify(argv: list[str] | None) -> int:
 
     from pcbf_verify.checkpoint import load_model
 
-    loaded = load_model(model_path, system=args.system)
+    with warnings.catch_warnings():
+        # torch warns about foreign pickle protocols before refusing them; the refusal is the one line we print.
+        warnings.simplefilter("ignore")
+        loaded = load_model(model_path, system=args.system)
     if args.system is not None and loaded.system.reference != args.system:
         raise InputError(f"--system {args.system}: the model file refers to system '{loaded.system.reference}', "
                          "and --system only names the user system the model refers to")
