@@ -12,6 +12,7 @@ from pathlib import Path
 import pytest
 import torch
 
+import certify.figures
 import certify.run
 from certify.report import validate_certificate
 from pcbf_verify import NeuralBarrier, get_system, save_model
@@ -184,8 +185,6 @@ def test_exit_code_follows_the_verdict(verdict, code, tmp_path, model_file, monk
         return HandCertification(barrier, verdict, grid_n=10)
 
     monkeypatch.setattr(certify.run, "certify_barrier", fake_certify)
-    import certify.figures
-
     monkeypatch.setattr(certify.figures, "make_figures", lambda *a, **k: [])  # figures are tested elsewhere; keep this fast
     argv = [str(model_file), "--out", str(tmp_path / "r"), "--margin", "0.25", "--grid", "7", "--starts", "3",
             "--proof-boxes", "11", "--proof-seconds", "1.5", "--samples", "13", "--seed", "5", "--accept", "statistical"]
