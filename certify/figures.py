@@ -249,6 +249,11 @@ def proof_figure(cert: dict, proof_artifacts: dict | None, folder: Path) -> str 
 
         rects = [Rectangle((a[0], a[1]), b[0] - a[0], b[1] - a[1]) for lo, hi in boxes.values() for a, b in zip(lo, hi)]
         ax.add_collection(PatchCollection(rects, facecolor="none", edgecolor="#333333", linewidths=0.2))
+    if "undecided" in boxes and len(boxes["undecided"][0]) <= 5000:
+        # Undecided boxes are often far below a pixel (a tangency); a ring at each centre keeps them in sight.
+        centre = (boxes["undecided"][0] + boxes["undecided"][1]) / 2
+        ax.plot(centre[:, 0], centre[:, 1], "o", markersize=9, markerfacecolor="none",
+                markeredgecolor=PROOF_COLOURS["undecided"], markeredgewidth=1.5, zorder=4)
     handles = [Patch(facecolor=PROOF_COLOURS[k], label=f"{label} ({len(boxes[k][0]) if k in boxes else 0} boxes)")
                for k, label in (("proved", r"proved: $c \geq m$"), ("outside", r"outside C: $h_\theta < 0$"),
                                 ("undecided", "undecided"))]

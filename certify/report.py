@@ -426,8 +426,19 @@ class Doc:
         return "\n".join(self.md), tex_head + "\n".join(self.tex)
 
 
+def _rounded(value):
+    """Return ``value`` with floats shortened to 4 significant digits, for display only (the JSON keeps them all)."""
+    if isinstance(value, float):
+        return float(f"{value:.4g}")
+    if isinstance(value, dict):
+        return {k: _rounded(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [_rounded(v) for v in value]
+    return value
+
+
 def _compact(value, limit: int = 160) -> str:
-    text = value if isinstance(value, str) else json.dumps(value, sort_keys=True, separators=(", ", ": "))
+    text = value if isinstance(value, str) else json.dumps(_rounded(value), sort_keys=True, separators=(", ", ": "))
     return text if len(text) <= limit else text[: limit - 3] + "..."
 
 
@@ -504,8 +515,8 @@ def _figure_caption(stem: str, cert: dict) -> list[Seg]:
     if stem == "proof":
         note = [] if len(names) <= 2 else [T(" Boxes are projected onto the first two states.")]
         return [T("Boxes of the interval branch-and-bound: proved (green: c "), GEQ, T(" m on the whole box), outside C "
-                  "(grey: "), H_THETA, T(" < 0 on the whole box) and undecided (red, drawn on top, at least one pixel "
-                  "each)."), *note]
+                  "(grey: "), H_THETA, T(" < 0 on the whole box) and undecided (red, drawn on top at least one pixel "
+                  "each, ringed when few)."), *note]
     if stem == "training":
         return [T("Training history from the model file: every numeric series it records, by record index.")]
     return [T(f"Figure {stem}.")]

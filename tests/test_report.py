@@ -10,7 +10,6 @@ import platform
 import shutil
 import subprocess
 import xml.etree.ElementTree as ET
-from pathlib import Path
 
 import casadi
 import numpy as np
