@@ -64,6 +64,17 @@ class GridValueFilter:
         z = np.clip(self._wrap(np.atleast_2d(x)), self.lo, self.hi)
         return np.stack([g(z) for g in self._g], axis=1)
 
+    def switch_level(self, dt: float, factor: float = 1.5) -> float:
+        """Return an eps for control period dt: factor * dt * the fastest decrease of V on the grid over U."""
+        pts = np.stack([g.ravel() for g in np.meshgrid(*self.axes, indexing="ij")], axis=1)
+        pts = pts[self._v(pts) >= 0]
+        grad = self.gradient(pts)
+        ev = self.system.evaluate(pts)
+        lf = np.einsum("ni,ni->n", grad, ev["f"])
+        lg = np.einsum("ni,nim->nm", grad, ev["g"])
+        rate = np.max(-(lf[:, None] + lg @ self.system.inputs.vertices.T))
+        return float(factor * dt * max(rate, 0.0))
+
     def optimal_input(self, x: np.ndarray) -> np.ndarray:
         """Return argmax over the vertices of U of grad V . g v (N, m)."""
         ev = self.system.evaluate(x)

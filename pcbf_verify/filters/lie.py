@@ -20,6 +20,8 @@ def _is_neural(barrier) -> bool:
 
 def value_and_gradient(barrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
     """Return h_theta (N,), grad h_theta (N, n) and the system values {f, g, h, grad_h} at x (N, n)."""
+    if not (_is_neural(barrier) or hasattr(barrier, "program")) or not hasattr(barrier, "system"):
+        raise InputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
     system = barrier.system
     x = np.asarray(x, dtype=float).reshape(-1, system.n)
     if not np.all(np.isfinite(x)):

@@ -170,7 +170,12 @@ class SimulationResult:
     mode: np.ndarray  # (N, T) str
     feasible: np.ndarray  # (N, T)
     step_time: np.ndarray  # (N, T) seconds
+    step_error: np.ndarray | None = None  # (N, T) RK4 local error estimates (vs half steps)
     figures: dict = field(default_factory=dict)
+
+    @property
+    def dt(self) -> float:
+        return float(self.t[1] - self.t[0])
 
     def row(self) -> dict:
         """Return the comparison-table row of this filter (plain JSON-able numbers)."""
@@ -234,7 +239,7 @@ def simulate(
     result = SimulationResult(
         name=name or getattr(filt, "name", type(filt).__name__),
         t=t, x=X, u=U, u_des=UD, h_theta=np.zeros((N, T + 1)), h=np.zeros((N, T + 1)),
-        mode=mode, feasible=feas, step_time=times,
+        mode=mode, feasible=feas, step_time=times, step_error=err,
     )
     _summarize(result, system, safety, err, dt, disturbance)
     return result
@@ -252,6 +257,15 @@ def _hdot_drift(grad: np.ndarray, system, x: np.ndarray, u: np.ndarray, N: int, 
     hd_now = np.einsum("nti,nti->nt", grad[:, :-1], xdot_now)
     hd_next = np.einsum("nti,nti->nt", grad[:, 1:], xdot_next)
     return np.abs(hd_next - hd_now)
+
+
+def level_tolerance(result: SimulationResult, system, barrier, level: float = 0.0) -> np.ndarray:
+    """Return the per-trajectory tolerance (integration + ZOH) for leaving {h_theta >= level}."""
+    N, T1, n = result.x.shape
+    ht, grad, _ = value_and_gradient(barrier, result.x.reshape(-1, n))
+    tol_int, tol_zoh = _tolerance(ht.reshape(N, T1) - level, grad.reshape(N, T1, n), system, result,
+                                  result.step_error, result.dt)
+    return tol_int + tol_zoh
 
 
 def _tolerance(value, grad, system, result, err, dt) -> tuple[np.ndarray, np.ndarray]:
@@ -294,7 +308,7 @@ def _summarize(result: SimulationResult, system, safety, err, dt, disturbance) -
         left_C = np.any(~(ht >= -tol_C[:, None]), axis=1)
     else:
         ht = np.full((N, T1), np.nan)
-        tol_C_int = tol_C_zoh = tol_C = np.full(N, np.nan)
+        tol_C_int = tol_C_zoh = tol_C = None
         left_C = np.zeros(N, dtype=bool)
     result.h_theta, result.h = ht, h
     left_S = np.any(~(h >= -tol_S[:, None]), axis=1)  # NaN/-inf counts as leaving
@@ -318,10 +332,10 @@ def _summarize(result: SimulationResult, system, safety, err, dt, disturbance) -
         "max_step_ms": float(1e3 * result.step_time.max()),
         "integration_error_max_step": float(err.max()),
         "integration_error_sum_max": float(E.max()),
-        "tolerance_C_integration": float(np.nanmax(tol_C_int)),
-        "tolerance_C_zoh": float(np.nanmax(tol_C_zoh)),
-        "tolerance_C": float(np.nanmax(tol_C)),
+        "tolerance_C_integration": None if tol_C is None else float(np.max(tol_C_int)),
+        "tolerance_C_zoh": None if tol_C is None else float(np.max(tol_C_zoh)),
+        "tolerance_C": None if tol_C is None else float(np.max(tol_C)),
         "tolerance_S": float(tol_S.max()),
-        "infeasible_steps": int(np.sum(~result.feasible)),
+        "steps_not_feasible": int(np.sum(~result.feasible)),
         "modes": {str(k): int(v) for k, v in zip(modes, counts)},
     }
