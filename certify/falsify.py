@@ -18,7 +18,7 @@ import casadi as ca
 import numpy as np
 
 from certify.export import Barrier, barrier_expressions, barrier_parameters, structure_key
-from certify.grid import FastEvaluator, recheck
+from certify.grid import FastEvaluator, recheck, sampling_box
 from certify.results import CheckResult
 
 IPOPT_OPTIONS = {
@@ -75,9 +75,9 @@ def get_solver(barrier: Barrier, max_iter: int = 200) -> FalsifySolver:
 
 
 def sample_c(barrier: Barrier, rng: np.random.Generator, count: int, max_draws: int = 2_000_000) -> np.ndarray:
-    """Up to ``count`` uniform points of C by rejection from the box that holds {h >= 0}."""
+    """Up to ``count`` uniform points of C by rejection from a box that holds C."""
     system = barrier.system
-    lo, hi = system.safe_set_bounds()
+    lo, hi = sampling_box(barrier)
     evaluator = FastEvaluator(barrier)
     found: list[np.ndarray] = []
     have, drawn = 0, 0

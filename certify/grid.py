@@ -173,14 +173,28 @@ def spread_worst(points: np.ndarray, values: np.ndarray, count: int, min_dist: n
     return np.array(chosen)
 
 
-def _grid_points(system, resolution: int, max_points: int, seed: int):
+def sampling_box(barrier: Barrier) -> tuple[np.ndarray, np.ndarray]:
+    """A box that holds all of C: S's box (clipped to X) for h - MLP^2 <= h, else all of X."""
+    system = barrier.system
+    if not isinstance(barrier, NeuralBarrier):
+        # An analytic h_theta is not below h: its set may reach outside S, so only X bounds it.
+        return system.lo, system.hi
+    lo, hi = system.safe_set_bounds()
+    lo, hi = np.maximum(lo, system.lo), np.minimum(hi, system.hi)
+    if np.any(lo >= hi):
+        return system.lo, system.hi
+    return lo, hi
+
+
+def _grid_points(barrier: Barrier, resolution: int, max_points: int, seed: int):
     """Points to evaluate: a 2-D/3-D grid of cell centres (axes, cell volume) or quasi-random samples."""
+    system = barrier.system
     n = system.n
     if n == 2:
         lo, hi = system.lo, system.hi
         per_axis = [int(resolution)] * 2
     else:
-        lo, hi = system.safe_set_bounds()  # C lies inside {h >= 0}, which lies inside this box
+        lo, hi = sampling_box(barrier)
         per_axis = [max(2, int(np.floor(max_points ** (1.0 / 3.0))))] * 3 if n == 3 else None
     if per_axis is not None:
         axes = [lo[i] + (np.arange(k) + 0.5) * (hi[i] - lo[i]) / k for i, k in enumerate(per_axis)]
@@ -207,7 +221,7 @@ def grid_check(
     system = barrier.system
     if int(resolution) < 2 or int(max_points) < 1:
         raise ValueError("grid resolution must be >= 2 and max_points >= 1")
-    points, axes, cell, lo, hi = _grid_points(system, int(resolution), int(max_points), seed)
+    points, axes, cell, lo, hi = _grid_points(barrier, int(resolution), int(max_points), seed)
     ev = FastEvaluator(barrier).evaluate(points, keep=("h_theta", "h"))
     h_theta, c = ev["h_theta"], ev["c"]
     finite = np.isfinite(h_theta) & np.isfinite(c)

@@ -13,7 +13,7 @@ import time
 import numpy as np
 
 from certify.export import Barrier
-from certify.grid import FastEvaluator, recheck
+from certify.grid import FastEvaluator, recheck, sampling_box
 from certify.results import CheckResult
 
 
@@ -25,7 +25,7 @@ def statistical_check(
     seed: int = 0,
     max_draws: int | None = None,
 ) -> CheckResult:
-    """Uniform rejection samples of C from ``system.safe_set_bounds()``; passed with the PAC bound if none violates."""
+    """Uniform rejection samples of C from a box that holds C; passed with the PAC bound if none violates."""
     t0 = time.perf_counter()
     samples = int(samples)
     if samples < 1:
@@ -33,7 +33,7 @@ def statistical_check(
     if not (0.0 < beta < 1.0):
         raise ValueError("beta must lie in (0, 1)")
     system = barrier.system
-    lo, hi = system.safe_set_bounds()
+    lo, hi = sampling_box(barrier)
     rng = np.random.default_rng(seed)
     evaluator = FastEvaluator(barrier)
     max_draws = int(max_draws or 1000 * samples)
