@@ -33,6 +33,23 @@ def damped_cart(
     def true_safe(z: np.ndarray) -> np.ndarray:
         return (np.abs(z[:, 0]) <= p_max) & (np.abs(z[:, 1]) <= v_max)
 
+    def stopping_distance(speed: np.ndarray) -> np.ndarray:
+        # Full braking, v' = -c v - u_max: distance = int_0^speed v dv / (c v + u_max).
+        if friction == 0:
+            return speed**2 / (2 * u_max)
+        return speed / friction - u_max / friction**2 * np.log1p(friction * speed / u_max)
+
+    def kernel(z: np.ndarray) -> np.ndarray:
+        # Viable iff full braking stops before the wall (the input also holds |v| <= v_max).
+        p, v = z[:, 0], z[:, 1]
+        reach = stopping_distance(np.abs(v))
+        return true_safe(z) & np.where(v >= 0, p + reach <= p_max, p - reach >= -p_max)
+
+    # Area: integrate the admissible position band over v (an ordinary quadrature).
+    speeds = np.linspace(-v_max, v_max, 20001)
+    width = np.clip(2 * p_max - stopping_distance(np.abs(speeds)), 0.0, None)
+    area = float(np.trapezoid(width, speeds))
+
     return ControlAffineSystem(
         name="damped_cart",
         x=x,
@@ -55,6 +72,9 @@ def damped_cart(
         },
         safe_set=f"|p| <= {p_max}, |v| <= {v_max}",
         true_safe=true_safe,
+        kernel=kernel,
+        kernel_area=area,
+        kernel_description="full braking stops before the wall: p + d(v) <= p_max (v >= 0), mirrored",
         safe_box=((-p_max, -v_max), (p_max, v_max)),
         notes="worked example of a user system (docs/systems.md)",
     )

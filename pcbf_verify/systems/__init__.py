@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import re
 
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope, box_constraints, soft_max, soft_min
@@ -33,6 +34,8 @@ __all__ = [
 def _one_line(exc: BaseException) -> str:
     """Return an exception's message on one line (CasADi and import errors span several)."""
     text = " ".join(str(exc).split())
+    # CasADi prefixes its reason with a chain of source locations; the reason is after the last.
+    text = re.split(r"\S*casadi/core/\S+:\d+:", text)[-1].strip() or text
     return text[:300] if text else type(exc).__name__
 
 
@@ -73,6 +76,12 @@ def get_system(reference: str, params: dict | None = None) -> ControlAffineSyste
         raise InputError(f"system '{reference}' failed to build: {_one_line(exc)}") from None
     if not isinstance(system, ControlAffineSystem):
         raise InputError(f"'{reference}' returned {type(system).__name__}, not a ControlAffineSystem")
+    try:
+        # Flatten the expressions now: a free symbol or an operation the evaluators do not
+        # support is a mistake in the system, reported here rather than deep inside training.
+        _ = system.program
+    except Exception as exc:
+        raise InputError(f"system '{reference}' cannot be evaluated: {_one_line(exc)}") from None
     if system.reference != reference:
         object.__setattr__(system, "reference", reference)
     return system
