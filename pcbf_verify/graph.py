@@ -63,6 +63,9 @@ class Program:
         self.function = function
         self.n_in = function.n_in()
         self.out_shapes = [function.size_out(i) for i in range(function.n_out())]
+        # Column-major dense position of each structural nonzero: a sparse output (a diagonal,
+        # a jacobian) is written where it belongs, so outputs always come back dense.
+        self.out_positions = [list(function.sparsity_out(i).find()) for i in range(function.n_out())]
         self.instructions = []
         const_of: dict[int, float] = {}
         for k in range(function.n_instructions()):
@@ -89,7 +92,7 @@ class Program:
             self.instructions.append((op, ins, outs, extra))
 
     def run(self, backend: Backend, inputs: list[list[Any]], batch: int) -> list[list[Any]]:
-        """Evaluate; ``inputs[i][j]`` is nonzero j of input i; returns outputs the same way."""
+        """Evaluate; ``inputs[i][j]`` is nonzero j of input i; returns each output dense, column-major."""
         work: dict[int, Any] = {}
         outputs: list[list[Any]] = [
             [backend.const(0.0, batch) for _ in range(r * c)] for r, c in self.out_shapes
@@ -100,7 +103,7 @@ class Program:
             elif op == ca.OP_INPUT:
                 work[outs[0]] = inputs[ins[0]][ins[1]]
             elif op == ca.OP_OUTPUT:
-                outputs[outs[0]][outs[1]] = work[ins[0]]
+                outputs[outs[0]][self.out_positions[outs[0]][outs[1]]] = work[ins[0]]
             elif op in UNARY_OPS:
                 work[outs[0]] = backend.unary(UNARY_OPS[op], work[ins[0]])
             else:

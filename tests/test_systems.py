@@ -477,3 +477,23 @@ def test_get_system_non_string_reference():
 def test_get_system_records_reference():
     assert get_system("double_integrator").reference == "double_integrator"
     assert get_system("examples.user_systems:damped_cart").reference == "examples.user_systems:damped_cart"
+
+
+def test_graph_walker_sparse_outputs_and_all_ops():
+    from pcbf_verify.graph import Program, evaluate_numpy
+
+    x = ca.SX.sym("x", 3)
+    a, b, c = x[0], x[1], x[2]
+    every_op = ca.vertcat(
+        -a, a**2, 2 * a, ca.sqrt(ca.fabs(b) + 1), ca.sin(a), ca.cos(b), ca.tan(0.3 * c), ca.exp(0.5 * a),
+        ca.log(b**2 + 1), ca.tanh(c), 1 / (c**2 + 2), ca.log1p(b**2), ca.expm1(0.2 * a), a + b, a - c,
+        a * b, a / (c**2 + 1), ca.fmin(a, b), ca.fmax(b, c), a**3, ca.power(b**2 + 1, c),
+    )
+    fn = ca.Function(
+        "mixed", [x], [every_op, ca.diag(x), ca.jacobian(a**2 * c, x), ca.SX(2, 2), ca.vertcat(0, b, 0)]
+    )
+    pts = np.random.default_rng(6).uniform(-2, 2, (40, 3))
+    got = evaluate_numpy(Program(fn), pts)
+    for k in range(len(pts)):
+        for out, value in zip(fn(pts[k]), got):
+            np.testing.assert_allclose(value[k], np.asarray(ca.densify(out)), rtol=1e-13, atol=1e-14)
