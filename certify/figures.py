@@ -290,9 +290,17 @@ def numeric_series(history: Any) -> dict[str, np.ndarray]:
     return found
 
 
+X_AXIS_KEYS = ("iteration", "iterations", "step", "steps", "epoch")
+
+
 def training_figure(history: Any, folder: Path) -> str | None:
     """Plot every numeric series of the training history, one panel each; return the stem or None."""
+    from matplotlib.ticker import MaxNLocator
+
     series = numeric_series(history)
+    # An iteration counter is the x axis of the others, not a curve of its own.
+    x_key = next((k for k in X_AXIS_KEYS if k in series), None)
+    x_values = series.pop(x_key) if x_key else None
     if not series:
         return None
     names = list(series)[:16]
@@ -302,14 +310,16 @@ def training_figure(history: Any, folder: Path) -> str | None:
     for k, name in enumerate(names):
         ax = fig.add_subplot(rows, cols, k + 1)
         values = series[name]
-        steps = np.arange(len(values))
+        use_x = x_values is not None and len(x_values) == len(values)
+        steps = x_values if use_x else np.arange(len(values))
         ax.plot(steps, values, marker="." if len(values) < 50 else None, linewidth=1.2)
         finite = values[np.isfinite(values)]
         # A log axis only where the series is positive and spans decades (losses); a fraction stays linear.
         if len(finite) and finite.min() > 0 and finite.max() / finite.min() > 100:
             ax.set_yscale("log")
         ax.set_title(name, fontsize=9)
-        ax.set_xlabel("record", fontsize=8)
+        ax.set_xlabel(x_key if use_x else "record", fontsize=8)
+        ax.xaxis.set_major_locator(MaxNLocator(integer=True))
         ax.tick_params(labelsize=7)
         ax.grid(alpha=0.3)
     fig.suptitle("Training history (from the model file)", fontsize=10)
