@@ -67,13 +67,13 @@ def _check_args(barrier, max_boxes, max_seconds, batch, **numbers) -> None:
         raise InputError(f"batch must be a positive integer, got {batch!r}")
 
 
-def _initial_boxes(lo: np.ndarray, hi: np.ndarray, free: np.ndarray, splits) -> tuple[np.ndarray, np.ndarray]:
-    """Return a regular grid of boxes over [lo, hi], ``splits`` cells per free axis."""
+def _initial_boxes(lo: np.ndarray, hi: np.ndarray, free: np.ndarray, splits, target: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+    """Return a regular grid of boxes over [lo, hi], ``splits`` cells per free axis (default: ~target boxes)."""
     n = lo.size
     n_free = int(free.sum())
     if splits is None:
         # About a thousand boxes to start: one batch that sees the whole box at once.
-        per = max(1, int(math.ceil(1024 ** (1.0 / max(n_free, 1)))))
+        per = max(1, int(math.ceil(target ** (1.0 / max(n_free, 1)))))
         splits = [per if f else 1 for f in free]
     elif isinstance(splits, int):
         splits = [splits if f else 1 for f in free]
@@ -102,12 +102,13 @@ def _branch_and_bound(
     initial_splits,
     progress: Callable[[float, str], None] | None,
     label: str,
+    initial_target: int = 1024,
 ) -> _Search:
     """Split boxes of [lo, hi] (along free axes) until each is proved or outside, or the budget ends."""
     start = time.perf_counter()
     X_width = np.where(free, hi - lo, 1.0)
     total_volume = float(np.prod(X_width))
-    blo, bhi = _initial_boxes(lo, hi, free, initial_splits)
+    blo, bhi = _initial_boxes(lo, hi, free, initial_splits, initial_target)
     queue: deque = deque([(blo, bhi, np.zeros(len(blo), dtype=int))])
     queued = len(blo)
     out = _Search()
@@ -389,7 +390,7 @@ def prove_edge(
                 sub_progress = lambda frac, text, f=face: progress((f + frac) / len(faces), text)  # noqa: E731
             s = _branch_and_bound(
                 decide, flo, fhi, free, max_boxes - evaluated, left, batch, None, sub_progress,
-                f"edge {system.state_names[i]}={side}",
+                f"edge {system.state_names[i]}={side}", initial_target=64,
             )
             evaluated += s.evaluated
             und = _stack(s.undecided, n)

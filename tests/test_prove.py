@@ -187,3 +187,45 @@ def test_bad_arguments_raise_input_error(kwargs):
     _, barrier, _, _ = _double_integrator_barrier()
     with pytest.raises(InputError):
         prove(barrier, **kwargs)
+
+
+def _mlp_sx(barrier, x):
+    """The barrier's MLP rebuilt in CasADi SX from its float64 weights (features as NeuralBarrier)."""
+    center, scale = barrier.center.numpy(), barrier.scale.numpy()
+    feats = []
+    for i, periodic in enumerate(barrier.periodic):
+        feats += [ca.sin(x[i]), ca.cos(x[i])] if periodic else [(x[i] - center[i]) / scale[i]]
+    z = ca.vertcat(*feats)
+    act = {"tanh": ca.tanh, "silu": lambda y: y / (1 + ca.exp(-y)), "softplus": lambda y: ca.log1p(ca.exp(y))}[barrier.activation]
+    weights = barrier.weights()
+    for W, b in weights[:-1]:
+        z = act(ca.mtimes(ca.DM(W), z) + ca.DM(b))
+    W, b = weights[-1]
+    return ca.mtimes(ca.DM(W), z) + ca.DM(b)
+
+
+@pytest.mark.parametrize("name, activation, periodic", [("double_integrator", "tanh", False), ("inverted_pendulum", "silu", True)])
+def test_network_on_a_system_built_around_it_is_proved(name, activation, periodic):
+    """A random network is a valid delta for the system whose h is  e + MLP^2  (e the Lyapunov ellipse).
+
+    Proof: h_theta = h - MLP^2 = e exactly, and e is a valid barrier (the two tests above), so
+    the proof must pass; it has to see through the cancellation of MLP^2, which exercises the
+    network's matrix-form value, Jacobian and Hessian bounds and the mean-value form.
+    """
+    from dataclasses import replace
+
+    base, ellipse, P, rho = _double_integrator_barrier() if name == "double_integrator" else _pendulum_barrier()
+    if periodic:
+        base = replace(base, periodic=(True, False))
+    torch.manual_seed(4)
+    probe = NeuralBarrier(base, hidden=(16, 16), activation=activation)
+    x = base.x
+    e = rho - ca.mtimes([x.T, ca.DM(P), x])
+    system = replace(base, h=e + _mlp_sx(probe, x) ** 2)
+    barrier = NeuralBarrier(system, hidden=(16, 16), activation=activation)
+    barrier.load_state_dict(probe.state_dict())
+    pts = system.sample_box(np.random.default_rng(3), 500)
+    assert np.allclose(barrier.h(pts), ellipse.h(pts), atol=1e-12)  # the construction holds numerically
+    res = prove(barrier, max_seconds=60)
+    assert res.status == "passed", res.summary
+    assert prove_edge(barrier).status == "passed"
