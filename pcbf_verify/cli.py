@@ -260,7 +260,12 @@ def _certify(argv: list[str] | None) -> int:
     with warnings.catch_warnings():
         # torch warns about foreign pickle protocols before refusing them; the refusal is the one line we print.
         warnings.simplefilter("ignore")
-        loaded = load_model(model_path, system=args.system)
+        try:
+            loaded = load_model(model_path, system=args.system)
+        except InputError:
+            raise
+        except Exception as exc:  # a model file is untrusted input: whatever slips past validation is still one line
+            raise InputError(f"{model_path}: not a valid pcbf-verify model file ({type(exc).__name__}: {exc})") from None
     if args.system is not None and loaded.system.reference != args.system:
         raise InputError(f"--system {args.system}: the model file refers to system '{loaded.system.reference}', "
                          "and --system only names the user system the model refers to")

@@ -116,6 +116,28 @@ def test_bad_input_is_one_line_exit_2_and_no_report(case, tmp_path, model_file, 
         assert (tmp_path / "foreign_dir" / "paper.tex").read_text() == "keep me"
 
 
+MUTATIONS = {
+    "activation_list": lambda p: p["architecture"].__setitem__("activation", ["tanh"]),
+    "fingerprint": lambda p: p["system"].__setitem__("fingerprint", "0" * 64),
+    "shape": lambda p: p["state_dict"].__setitem__("layers.0.weight", torch.zeros(3, 3, dtype=torch.float64)),
+    "nan_weights": lambda p: p["state_dict"].__setitem__(next(iter(p["state_dict"])), torch.full_like(next(iter(p["state_dict"].values())), float("nan"))),
+    "missing_key": lambda p: p.pop("normalization"),
+    "version": lambda p: p.__setitem__("version", 99),
+    "params": lambda p: p["system"].__setitem__("params", {"bogus": 1}),
+}
+
+
+@pytest.mark.parametrize("name", sorted(MUTATIONS))
+def test_corrupted_payloads_are_one_line(name, tmp_path, model_file, capsys):
+    payload = torch.load(model_file, weights_only=True)
+    MUTATIONS[name](payload)
+    torch.save(payload, tmp_path / "bad.pt")
+    assert certify_main([str(tmp_path / "bad.pt")]) == 2
+    out, err = capsys.readouterr()
+    assert out == "" and len(err.splitlines()) == 1 and err.startswith("pcbf-certify: error: "), err
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.pt"]
+
+
 def test_the_hostile_payload_is_live(tmp_path, model_file):
     # The payload above really runs code under an unrestricted unpickle: so its absence is meaningful.
     _bad_inputs(tmp_path, model_file)
