@@ -244,3 +244,19 @@ def test_run_guarded_maps_errors():
 def test_summary_line_for_inconclusive_never_claims_more():
     line = summary_line({"verdict": "inconclusive", "level": None, "counterexamples": [], "coverage": None}, 1.0)
     assert line == "pcbf-certify: inconclusive, 1.0 s"
+
+
+def test_progress_goes_to_stderr_and_is_off_in_ci(monkeypatch, capsys):
+    from pcbf_verify.cli import Progress, progress_enabled
+
+    bar = Progress(True)
+    bar("grid", 0.0)
+    bar("grid", 1.0)
+    bar("proof", 10, 100)
+    bar.close()
+    out, err = capsys.readouterr()
+    assert out == "" and "grid" in err and "proof" in err
+    monkeypatch.setenv("CI", "true")
+    assert progress_enabled(quiet=False) is False
+    monkeypatch.delenv("CI")
+    assert progress_enabled(quiet=True) is False

@@ -306,3 +306,16 @@ def test_numeric_series_is_robust():
     series = numeric_series({"a": [1, 2.5], "b": "text", "c": [True, False], "d": {"e": [0.1]}, "f": [], "g": [float("nan")]})
     assert sorted(series) == ["a", "d.e"]
     assert numeric_series(None) == {} and numeric_series([1, 2]) == {}
+
+
+def test_statistical_certificate_reads_as_statistical():
+    cert = HandCertification(plain_barrier(), "certified", grid_n=10).to_dict()
+    cert["level"] = "statistical"
+    cert["statistical"] = {"samples": 100000, "beta": 1e-6, "violation_bound": float(np.log(1e6) / 100000)}
+    validate_certificate(cert)
+    md, tex = render_appendix(cert, [])
+    assert "**Verdict: certified (level: statistical).** This is not a proof." in md
+    assert "0.0001382" in md  # ln(1/beta)/N, as stated in the certificate
+    assert "proved the claim" not in md
+    cert["statistical"] = None
+    assert any(e.startswith("statistical") for e in certificate_errors(cert))
