@@ -663,7 +663,7 @@ def _feature_bounds(barrier, lo: np.ndarray, hi: np.ndarray, order: int) -> list
     K, n = lo.shape
     center = barrier.center.detach().numpy()
     sc = barrier.scale.detach().numpy()
-    zl, zh, cols = [], [], []
+    zl, zh = [], []
     Jl = np.zeros((K, n, barrier.in_features))
     Jh = np.zeros_like(Jl)
     Hl = np.zeros((K, n, n, barrier.in_features)) if order >= 2 else None
@@ -747,9 +747,15 @@ def _analytic_programs(barrier) -> dict:
     gamma = float(barrier.alpha.gamma)
     e = ca.densify(barrier.expression)
     grad = barrier.grad_expression
-    cv = [ca.dot(grad, system.f + ca.mtimes(system.g, ca.DM(v.reshape(-1, 1)))) + gamma * e for v in system.inputs.vertices]
+    cv = [
+        ca.dot(grad, system.f + ca.mtimes(system.g, ca.DM(v.reshape(-1, 1)))) + gamma * e
+        for v in system.inputs.vertices
+    ]
     cvec = ca.densify(ca.vertcat(*cv))
-    progs: dict[int, Any] = {0: Program(ca.Function("ab0", [x], [e])), 1: Program(ca.Function("ab1", [x], [e, grad, cvec]))}
+    progs: dict[int, Any] = {
+        0: Program(ca.Function("ab0", [x], [e])),
+        1: Program(ca.Function("ab1", [x], [e, grad, cvec])),
+    }
     try:
         jac = ca.densify(ca.jacobian(cvec, x))
         fn = ca.Function("ab2", [x], [e, grad, cvec, jac])
@@ -839,7 +845,9 @@ def _mean_value(center: Interval, deriv: Interval, dx: Interval) -> Interval:
     return add(center, idot(deriv, dx, axis=-1))
 
 
-def barrier_bounds(barrier, lo: np.ndarray, hi: np.ndarray, mean_value: bool = True, condition: bool = True) -> BarrierBounds:
+def barrier_bounds(
+    barrier, lo: np.ndarray, hi: np.ndarray, mean_value: bool = True, condition: bool = True
+) -> BarrierBounds:
     """Return rigorous enclosures of h_theta, its gradient, each c_v and lb(c) over boxes (K, n).
 
     Works for NeuralBarrier (matrix form) and AnalyticBarrier (graph walk).  With

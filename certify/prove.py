@@ -67,7 +67,9 @@ def _check_args(barrier, max_boxes, max_seconds, batch, **numbers) -> None:
         raise InputError(f"batch must be a positive integer, got {batch!r}")
 
 
-def _initial_boxes(lo: np.ndarray, hi: np.ndarray, free: np.ndarray, splits, target: int = 1024) -> tuple[np.ndarray, np.ndarray]:
+def _initial_boxes(
+    lo: np.ndarray, hi: np.ndarray, free: np.ndarray, splits, target: int = 1024
+) -> tuple[np.ndarray, np.ndarray]:
     """Return a regular grid of boxes over [lo, hi], ``splits`` cells per free axis (default: ~target boxes)."""
     n = lo.size
     n_free = int(free.sum())
@@ -171,7 +173,9 @@ def _branch_and_bound(
                 left_hi[rows, axis] = cut
                 right_lo = ra.copy()
                 right_lo[rows, axis] = cut
-                queue.append((np.concatenate([ra, right_lo]), np.concatenate([left_hi, rb]), np.concatenate([rd + 1, rd + 1])))
+                queue.append(
+                    (np.concatenate([ra, right_lo]), np.concatenate([left_hi, rb]), np.concatenate([rd + 1, rd + 1]))
+                )
                 queued += 2 * len(ra)
         if progress is not None:
             progress(decided_volume / total_volume, f"{label}: {out.evaluated} boxes, {queued} queued")
@@ -201,7 +205,10 @@ def _recheck_condition(barrier, points: np.ndarray, margin: float, level: float)
     bad = (ev["h_theta"] >= level) & (ev["c"] < margin)
     order = np.argsort(ev["c"][bad])[:5]
     pts, hs, cs = points[bad][order], ev["h_theta"][bad][order], ev["c"][bad][order]
-    return [Counterexample(x=list(map(float, p)), h_theta=float(h), c=float(c), source="proof", rechecked=True) for p, h, c in zip(pts, hs, cs)]
+    return [
+        Counterexample(x=list(map(float, p)), h_theta=float(h), c=float(c), source="proof", rechecked=True)
+        for p, h, c in zip(pts, hs, cs)
+    ]
 
 
 def _decide_condition(barrier, margin: float, level: float, mean_value: bool):
@@ -250,7 +257,9 @@ def _skipped(name: str, barrier, what: str) -> CheckResult:
 
 
 def _error(name: str, exc: Exception, seconds: float) -> CheckResult:
-    return CheckResult(name=name, status="error", summary=f"{name} could not run: {' '.join(str(exc).split())[:300]}", seconds=seconds)
+    return CheckResult(
+        name=name, status="error", summary=f"{name} could not run: {' '.join(str(exc).split())[:300]}", seconds=seconds
+    )
 
 
 def prove(
@@ -280,7 +289,15 @@ def prove(
         mean_value = mean_value and has_second_order(barrier)
         search = _branch_and_bound(
             _decide_condition(barrier, float(margin), float(level), mean_value),
-            lo, hi, free, max_boxes, float(max_seconds), batch, initial_splits, progress, "proof",
+            lo,
+            hi,
+            free,
+            max_boxes,
+            float(max_seconds),
+            batch,
+            initial_splits,
+            progress,
+            "proof",
         )
     except UnsupportedOperation as exc:
         return _error("proof", exc, 0.0)
@@ -324,8 +341,13 @@ def prove(
         lb_text = f"c >= {lb:.4g}" if lb is not None else "C is empty"
         summary = f"proved {where}: {lb_text} (margin {margin:g}), {search.evaluated} boxes, rounding accounted"
     return CheckResult(
-        name="proof", status=status, summary=summary, seconds=search.seconds, figures=figures,
-        counterexamples=search.counterexamples, artifacts=artifacts,
+        name="proof",
+        status=status,
+        summary=summary,
+        seconds=search.seconds,
+        figures=figures,
+        counterexamples=search.counterexamples,
+        artifacts=artifacts,
     )
 
 
@@ -389,8 +411,17 @@ def prove_edge(
             if progress is not None:
                 sub_progress = lambda frac, text, f=face: progress((f + frac) / len(faces), text)  # noqa: E731
             s = _branch_and_bound(
-                decide, flo, fhi, free, max_boxes - evaluated, left, batch, None, sub_progress,
-                f"edge {system.state_names[i]}={side}", initial_target=64,
+                decide,
+                flo,
+                fhi,
+                free,
+                max_boxes - evaluated,
+                left,
+                batch,
+                None,
+                sub_progress,
+                f"edge {system.state_names[i]}={side}",
+                initial_target=64,
             )
             evaluated += s.evaluated
             und = _stack(s.undecided, n)
@@ -399,7 +430,15 @@ def prove_edge(
             if len(ub):
                 max_ub = max(max_ub, float(ub.max()))
             state = "failed" if s.counterexamples else ("undecided" if len(und) else "proved")
-            per_face.append({"coordinate": system.state_names[i], "side": side, "value": float(value), "status": state, "boxes": s.evaluated})
+            per_face.append(
+                {
+                    "coordinate": system.state_names[i],
+                    "side": side,
+                    "value": float(value),
+                    "status": state,
+                    "boxes": s.evaluated,
+                }
+            )
             if s.counterexamples:
                 cex = s.counterexamples
                 break

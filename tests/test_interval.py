@@ -113,11 +113,15 @@ def test_unary_encloses_samples(name):
 
 def test_trig_extrema_are_exact():
     """sin/cos over boxes that contain an extremum reach exactly +-1 and are tight elsewhere."""
-    s = iv.sin(Interval(np.array([np.pi / 2 - 0.1, -np.pi / 2 - 0.1, 0.1]), np.array([np.pi / 2 + 0.1, -np.pi / 2 + 0.2, 0.2])))
+    s = iv.sin(
+        Interval(np.array([np.pi / 2 - 0.1, -np.pi / 2 - 0.1, 0.1]), np.array([np.pi / 2 + 0.1, -np.pi / 2 + 0.2, 0.2]))
+    )
     assert s.hi[0] == 1.0 and s.lo[1] == -1.0
     assert s.lo[0] == pytest.approx(np.sin(np.pi / 2 - 0.1), abs=1e-14)
     assert s.lo[2] == pytest.approx(np.sin(0.1), abs=1e-14) and s.hi[2] == pytest.approx(np.sin(0.2), abs=1e-14)
-    c = iv.cos(Interval(np.array([-0.1, np.pi - 0.1, 2 * np.pi - 0.01]), np.array([0.2, np.pi + 0.05, 2 * np.pi + 0.01])))
+    c = iv.cos(
+        Interval(np.array([-0.1, np.pi - 0.1, 2 * np.pi - 0.01]), np.array([0.2, np.pi + 0.05, 2 * np.pi + 0.01]))
+    )
     assert c.hi[0] == 1.0 and c.lo[1] == -1.0 and c.hi[2] == 1.0
     assert c.lo[0] == pytest.approx(np.cos(0.2), abs=1e-14)
     wide = iv.sin(Interval(np.array([0.0]), np.array([7.0])))
@@ -147,7 +151,13 @@ def test_multiplication_signs_and_zero_times_inf():
     ah, bh = al + rng.exponential(1, K), bl + rng.exponential(1, K)
     A, B = Interval(al, ah), Interval(bl, bh)
     pa, pb = _samples(rng, al, ah), _samples(rng, bl, bh)
-    for fn, ref in ((iv.mul, np.multiply), (iv.add, np.add), (iv.sub, np.subtract), (iv.fmin, np.minimum), (iv.fmax, np.maximum)):
+    for fn, ref in (
+        (iv.mul, np.multiply),
+        (iv.add, np.add),
+        (iv.sub, np.subtract),
+        (iv.fmin, np.minimum),
+        (iv.fmax, np.maximum),
+    ):
         out = fn(A, B)
         vals = ref(pa, pb)
         assert np.all((out.lo[:, None] <= vals) & (vals <= out.hi[:, None])), fn.__name__
@@ -270,7 +280,7 @@ def test_network_bounds_enclose_torch(system_name, activation, periodic):
     w = rng.uniform(0, 0.2, (K, system.n)) * (system.hi - system.lo)
     lo, hi = c - w, c + w
     N, J, H = network_bounds(barrier, lo, hi, order=2)
-    for rep in range(4):
+    for _rep in range(4):
         x = np.clip(lo + (hi - lo) * rng.random((K, system.n)), lo, hi)
         vals, jac, hess = _torch_value_jacobian_hessian(barrier, x)
         assert np.all((N.lo <= vals) & (vals <= N.hi))
@@ -294,7 +304,7 @@ def test_barrier_bounds_enclose_condition(activation):
     lo, hi = c - w, c + w
     for mv in (False, True):
         bb = barrier_bounds(barrier, lo, hi, mean_value=mv)
-        for rep in range(5):
+        for _rep in range(5):
             x = np.clip(lo + (hi - lo) * rng.random((K, 2)), lo, hi)
             ev = barrier.evaluate(x)
             assert np.all(bb.h_theta.contains(ev["h_theta"]))
@@ -321,7 +331,7 @@ def test_analytic_barrier_bounds_enclose_condition():
     c = system.sample_box(rng, K)
     w = 10.0 ** rng.uniform(-4, -0.5, (K, 1)) * np.ones((1, 2))
     bb = barrier_bounds(barrier, c - w, c + w)
-    for rep in range(5):
+    for _rep in range(5):
         pts = np.clip(c - w + 2 * w * rng.random((K, 2)), c - w, c + w)
         ev = barrier.evaluate(pts)
         assert np.all(bb.h_theta.contains(ev["h_theta"]))

@@ -181,7 +181,9 @@ def test_high_dimension_is_skipped():
     assert prove_edge(barrier).status == "skipped"
 
 
-@pytest.mark.parametrize("kwargs", [{"margin": float("nan")}, {"level": float("inf")}, {"max_boxes": 0}, {"batch": -1}, {"max_seconds": 0}])
+@pytest.mark.parametrize(
+    "kwargs", [{"margin": float("nan")}, {"level": float("inf")}, {"max_boxes": 0}, {"batch": -1}, {"max_seconds": 0}]
+)
 def test_bad_arguments_raise_input_error(kwargs):
     """Bad arguments are an InputError (one line, exit code 2 in the CLI), never a traceback deeper down."""
     _, barrier, _, _ = _double_integrator_barrier()
@@ -196,7 +198,9 @@ def _mlp_sx(barrier, x):
     for i, periodic in enumerate(barrier.periodic):
         feats += [ca.sin(x[i]), ca.cos(x[i])] if periodic else [(x[i] - center[i]) / scale[i]]
     z = ca.vertcat(*feats)
-    act = {"tanh": ca.tanh, "silu": lambda y: y / (1 + ca.exp(-y)), "softplus": lambda y: ca.log1p(ca.exp(y))}[barrier.activation]
+    act = {"tanh": ca.tanh, "silu": lambda y: y / (1 + ca.exp(-y)), "softplus": lambda y: ca.log1p(ca.exp(y))}[
+        barrier.activation
+    ]
     weights = barrier.weights()
     for W, b in weights[:-1]:
         z = act(ca.mtimes(ca.DM(W), z) + ca.DM(b))
@@ -204,7 +208,9 @@ def _mlp_sx(barrier, x):
     return ca.mtimes(ca.DM(W), z) + ca.DM(b)
 
 
-@pytest.mark.parametrize("name, activation, periodic", [("double_integrator", "tanh", False), ("inverted_pendulum", "silu", True)])
+@pytest.mark.parametrize(
+    "name, activation, periodic", [("double_integrator", "tanh", False), ("inverted_pendulum", "silu", True)]
+)
 def test_network_on_a_system_built_around_it_is_proved(name, activation, periodic):
     """A random network is a valid delta for the system whose h is  e + MLP^2  (e the Lyapunov ellipse).
 
