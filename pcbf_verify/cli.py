@@ -52,28 +52,32 @@ class ArgumentParser(argparse.ArgumentParser):
         raise InputError(f"{message} (see --help)")
 
 
-def _int_at_least(low: int, what: str):
+def _int_at_least(low: int):
+    """Return an argparse type: an integer >= low."""
+
     def parse(text: str) -> int:
         try:
             value = int(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be an integer, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
         if value < low:
-            raise argparse.ArgumentTypeError(f"{what} must be at least {low}, got {value}")
+            raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
         return value
 
     return parse
 
 
-def _float_in(low: float, what: str, strict: bool = False):
+def _float_in(low: float, strict: bool = False):
+    """Return an argparse type: a finite number >= low (> low when strict)."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{what} must be a number, got {text!r}") from None
+            raise argparse.ArgumentTypeError(f"must be a number, got {text!r}") from None
         if not math.isfinite(value) or value < low or (strict and value == low):
             bound = f"> {low}" if strict else f">= {low}"
-            raise argparse.ArgumentTypeError(f"{what} must be a finite number {bound}, got {text}")
+            raise argparse.ArgumentTypeError(f"must be a finite number {bound}, got {text}")
         return value
 
     return parse
@@ -104,21 +108,21 @@ def certify_parser() -> ArgumentParser:
     )
     p.add_argument("model", metavar="MODEL", help="model file written by pcbf-train (model.pt)")
     p.add_argument("--out", metavar="DIR", help="report folder (default: <model stem>-report beside the model)")
-    p.add_argument("--margin", type=_float_in(0.0, "--margin"), default=None, help="required margin m >= 0 (default 0)")
-    p.add_argument("--grid", type=_int_at_least(2, "--grid"), default=None,
+    p.add_argument("--margin", type=_float_in(0.0), default=None, help="required margin m >= 0 (default 0)")
+    p.add_argument("--grid", type=_int_at_least(2), default=None,
                    help="dense grid points per axis in 2-D (default 1000)")
-    p.add_argument("--starts", type=_int_at_least(0, "--starts"), default=None, help="IPOPT multi-starts (default 100)")
-    p.add_argument("--proof-boxes", type=_int_at_least(1, "--proof-boxes"), default=None,
+    p.add_argument("--starts", type=_int_at_least(0), default=None, help="IPOPT multi-starts (default 100)")
+    p.add_argument("--proof-boxes", type=_int_at_least(1), default=None,
                    help="box budget of the interval proof (default 2000000)")
-    p.add_argument("--proof-seconds", type=_float_in(0.0, "--proof-seconds", strict=True), default=None,
+    p.add_argument("--proof-seconds", type=_float_in(0.0, strict=True), default=None,
                    help="time budget of the interval proof in seconds (default 60)")
     p.add_argument("--accept", choices=["statistical"], default=None,
-                   help="also accept a statistical certificate where no proof is possible (exit 0, level statistical)")
-    p.add_argument("--samples", type=_int_at_least(1, "--samples"), default=None,
+                   help="accept a statistical certificate when no sound proof is reached (exit 0, level statistical)")
+    p.add_argument("--samples", type=_int_at_least(1), default=None,
                    help="samples of C for the statistical check (default 100000)")
-    p.add_argument("--beta", type=_float_in(0.0, "--beta", strict=True), default=None,
+    p.add_argument("--beta", type=_float_in(0.0, strict=True), default=None,
                    help="confidence parameter of the statistical bound, 0 < beta < 1 (default 1e-6)")
-    p.add_argument("--seed", type=_int_at_least(0, "--seed"), default=None, help="random seed (default 0)")
+    p.add_argument("--seed", type=_int_at_least(0), default=None, help="random seed (default 0)")
     p.add_argument("--system", metavar="REF", default=None,
                    help="trust and import the user system package.module:function that the model file refers to")
     p.add_argument("--json", action="store_true", help="print the certificate JSON on stdout (and nothing else)")
