@@ -13,6 +13,11 @@ the floating-point error of the product.  The system's f, g, h and their
 derivatives are bounded by walking their CasADi graphs with ``IntervalBackend``.
 A mean-value (first-order Taylor) form, intersected with the natural form,
 tightens small boxes.
+
+What is enclosed is the real-valued function the float64 weights define.  One
+caveat: torch's softplus returns y itself above y = 20 (at most 2.1e-9 below
+log(1 + e^y)); the natural enclosures cover both versions, the mean-value form
+the exact one, so a margin far above 1e-8 is unaffected.
 """
 
 from __future__ import annotations

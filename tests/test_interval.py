@@ -236,6 +236,25 @@ def test_system_bounds_enclose_f_g_h():
 # ---------------------------------------------------------------- the network in matrix form
 
 
+def _three_states():
+    """A 3-state system (p, v, z) with a heading-like first state, for the n = 3 code paths."""
+    from pcbf_verify.systems import ControlAffineSystem, InputPolytope
+
+    x = ca.SX.sym("x", 3)
+    return ControlAffineSystem(
+        name="three",
+        x=x,
+        f=ca.vertcat(x[1], ca.sin(x[0]), -x[2]),
+        g=ca.vertcat(0, 1, x[0]),
+        h=1 - ca.sumsqr(x) / 4,
+        state_lo=(-np.pi, -2.0, -2.0),
+        state_hi=(np.pi, 2.0, 2.0),
+        inputs=InputPolytope.box([-1.0], [1.0]),
+        state_names=("a", "v", "z"),
+        input_names=("u",),
+    )
+
+
 def _random_barrier(system, activation, seed, scale_weights=1.5):
     torch.manual_seed(seed)
     barrier = NeuralBarrier(system, hidden=(16, 16), activation=activation)
@@ -264,15 +283,16 @@ def _torch_value_jacobian_hessian(barrier, x):
         ("inverted_pendulum", "tanh", True),
         ("inverted_pendulum", "softplus", True),
         ("inverted_pendulum", "silu", True),
+        ("three_states", "tanh", True),
     ],
 )
 def test_network_bounds_enclose_torch(system_name, activation, periodic):
     """Value, Jacobian and Hessian bounds of the MLP enclose torch's values and autograd derivatives."""
-    system = get_system(system_name)
+    system = _three_states() if system_name == "three_states" else get_system(system_name)
     if periodic:
         from dataclasses import replace
 
-        system = replace(system, periodic=(True, False))
+        system = replace(system, periodic=(True,) + (False,) * (system.n - 1))
     barrier = _random_barrier(system, activation, seed=7)
     rng = np.random.default_rng(11)
     K = 60
@@ -292,20 +312,34 @@ def test_network_bounds_enclose_torch(system_name, activation, periodic):
     assert np.all(N0.hi - N0.lo < 1e-3 * (1 + np.abs(N0.hi)))
 
 
-@pytest.mark.parametrize("activation", ["tanh", "softplus", "silu"])
-def test_barrier_bounds_enclose_condition(activation):
+@pytest.mark.parametrize(
+    "system_name, activation",
+    [
+        ("double_integrator", "tanh"),
+        ("double_integrator", "softplus"),
+        ("double_integrator", "silu"),
+        ("three_states", "silu"),
+    ],
+)
+def test_barrier_bounds_enclose_condition(system_name, activation):
     """h_theta, grad h_theta and every c_v bounds (natural and mean-value) enclose barrier.evaluate."""
-    system = get_system("double_integrator")
+    if system_name == "three_states":
+        from dataclasses import replace
+
+        system = replace(_three_states(), periodic=(True, False, False))
+    else:
+        system = get_system(system_name)
+    n = system.n
     barrier = _random_barrier(system, activation, seed=3, scale_weights=1.0)
     rng = np.random.default_rng(2)
     K = 300
     c = system.sample_box(rng, K)
-    w = 10.0 ** rng.uniform(-4, -0.5, (K, 1)) * np.ones((1, 2))
+    w = 10.0 ** rng.uniform(-4, -0.5, (K, 1)) * np.ones((1, n))
     lo, hi = c - w, c + w
     for mv in (False, True):
         bb = barrier_bounds(barrier, lo, hi, mean_value=mv)
         for _rep in range(5):
-            x = np.clip(lo + (hi - lo) * rng.random((K, 2)), lo, hi)
+            x = np.clip(lo + (hi - lo) * rng.random((K, n)), lo, hi)
             ev = barrier.evaluate(x)
             assert np.all(bb.h_theta.contains(ev["h_theta"]))
             assert np.all(bb.c_v.contains(ev["c_v"]))

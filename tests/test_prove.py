@@ -235,3 +235,52 @@ def test_network_on_a_system_built_around_it_is_proved(name, activation, periodi
     res = prove(barrier, max_seconds=60)
     assert res.status == "passed", res.summary
     assert prove_edge(barrier).status == "passed"
+
+
+def _three_state_system():
+    """Double integrator plus a stable state z' = -z, X = [-3, 3]^3, U = [-1, 1]."""
+    from pcbf_verify.systems import ControlAffineSystem, InputPolytope, box_constraints, soft_min
+
+    x = ca.SX.sym("x", 3)
+    return ControlAffineSystem(
+        name="di_plus_decay",
+        x=x,
+        f=ca.vertcat(x[1], 0, -x[2]),
+        g=ca.vertcat(0, 1, 0),
+        h=soft_min(box_constraints(x, [-2.5] * 3, [2.5] * 3, [0, 1, 2]), 20.0),
+        state_lo=(-3.0,) * 3,
+        state_hi=(3.0,) * 3,
+        inputs=InputPolytope.box([-1.0], [1.0]),
+        state_names=("p", "v", "z"),
+        input_names=("u",),
+    )
+
+
+def test_three_dimensional_lyapunov_barrier_is_proved():
+    """Three states: A_cl = diag([[0, 1], K], -1) with u = K x, P from A_cl^T P + P A_cl = -I.
+
+    Proof as for the double integrator: rho = 1 / (K P^-1 K^T) keeps u = K x in U on the ellipse
+    and grad h . x' = |x|^2, so c >= |x|^2 + gamma h > 0 on C.  The neural path runs too: a random
+    network on the system with h = e + MLP^2 has h_theta = e.
+    """
+    from dataclasses import replace
+
+    system = _three_state_system()
+    K3 = np.array([K_GAIN[0], K_GAIN[1], 0.0])
+    A = np.array([[0.0, 1.0, 0.0], K3, [0.0, 0.0, -1.0]])
+    P = scipy.linalg.solve_continuous_lyapunov(A.T, -np.eye(3))
+    rho = 1.0 / float(K3 @ np.linalg.solve(P, K3))
+    x = system.x
+    e = rho - ca.mtimes([x.T, ca.DM(P), x])
+    res = prove(AnalyticBarrier(system, e))
+    assert res.status == "passed", res.summary
+    assert prove_edge(AnalyticBarrier(system, e)).status == "passed"
+    torch.manual_seed(2)
+    probe = NeuralBarrier(system, hidden=(8, 8), activation="softplus")
+    built = replace(system, h=e + _mlp_sx(probe, x) ** 2)
+    barrier = NeuralBarrier(built, hidden=(8, 8), activation="softplus")
+    barrier.load_state_dict(probe.state_dict())
+    res = prove(barrier, max_seconds=60)
+    assert res.status == "passed", res.summary
+    # And the refutation side in 3-D: h itself is not a barrier.
+    assert prove(AnalyticBarrier(system, system.h), max_seconds=30).status == "failed"
