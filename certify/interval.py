@@ -426,11 +426,10 @@ class IntervalBackend:
         if name == "fmax":
             return fmax(a, b)
         if name in ("constpow", "pow"):
-            if b_const is not None:
-                return constpow(a, b_const)
-            # An exponent that is a degenerate integer interval is a plain power.
+            # The exponent is read from b itself (not b_const), so a stale constant can never
+            # slip in: one value across the batch is a constant power, anything else exp(b log a).
             bl, bh = np.broadcast_arrays(b.lo, b.hi)
-            if bl.size and np.all(bl == bh) and np.all(bl == bl.flat[0]) and float(bl.flat[0]).is_integer():
+            if bl.size and np.all(bl == bh) and np.all(bl == bl.flat[0]):
                 return constpow(a, float(bl.flat[0]))
             return power(a, b)
         raise KeyError(f"unknown binary operation '{name}'")
