@@ -32,6 +32,7 @@ from pcbf_verify.filters import (
     sample_in_set,
     simulate,
 )
+from pcbf_verify.filters.lie import LieEvaluator
 from pcbf_verify.filters.figures import comparison_table, plot_closed_loop, set_area, table_markdown
 from pcbf_verify.filters.robust import (
     check_robust_condition,
@@ -118,10 +119,12 @@ def test_closed_form_equals_clarabel(which, pend, dint, pend_barrier, dint_quad)
     x = system.sample_box(rng, 150)
     u_ref = rng.uniform(-3, 3, (150, 1)) * system.inputs.hi
     cf = CBFQP(b, method="closed_form")(x, u_ref)
-    qp = CBFQP(b, method="qp")(x, u_ref)
-    assert np.array_equal(cf.feasible, qp.feasible)
-    assert np.array_equal(cf.mode == "infeasible", qp.mode == "infeasible")
-    assert np.abs(cf.u - qp.u).max() < 1e-6
+    for backend in ("cvxpy", "clarabel"):
+        qp = CBFQP(b, method="qp", qp_backend=backend)(x, u_ref)
+        assert np.array_equal(cf.feasible, qp.feasible)
+        assert np.array_equal(cf.mode == "infeasible", qp.mode == "infeasible")
+        assert not np.any(qp.mode == "fallback")
+        assert np.abs(cf.u - qp.u).max() < 1e-6
     # Both meet the constraint wherever it can be met, and stay in U.
     h, lf, lg = lie_derivatives(b, x)
     a = lf + b.alpha(h)
@@ -142,11 +145,24 @@ def test_infeasible_is_reported_not_hidden(dint):
         assert not res.feasible[0] and res.mode[0] == "infeasible"
         assert res.u[0, 0] == -1.0  # the best vertex brakes
         assert res.feasible[1] and res.mode[1] == "nominal" and res.u[1, 0] == pytest.approx(0.3)
-    # Clarabel agrees on its own that the QP has no solution.
-    f = CBFQP(b, method="qp")
-    _, a, lg = f.constraint_data(x[:1])
-    sol, status = f.solve_qp(a[0], lg[0], np.array([1.0]))
-    assert sol is None and "infeasible" in status
+    # Clarabel agrees on its own that the QP has no solution (through cvxpy and directly).
+    for backend in ("cvxpy", "clarabel"):
+        f = CBFQP(b, method="qp", qp_backend=backend)
+        _, a, lg = f.constraint_data(x[:1])
+        sol, status = f.solve_qp(a[0], lg[0], np.array([1.0]))
+        assert sol is None and "infeasible" in status
+
+
+def test_outside_C_is_flagged(pend_barrier):
+    # theta = 0.2 is outside the small LQR ellipse but the QP is still feasible there.
+    x = np.array([[0.12, 0.0]])
+    qp = CBFQP(pend_barrier)(x, np.array([[3.0]]))
+    vx = CBFQP(pend_barrier, outside="vertex")(x, np.array([[3.0]]))
+    assert qp.h_theta[0] < 0 and not qp.feasible[0] and qp.mode[0] == "outside"
+    assert not vx.feasible[0] and vx.mode[0] == "outside" and vx.u[0, 0] == -3.0  # best vertex: push back
+    h, lf, lg = lie_derivatives(pend_barrier, x)
+    assert lf[0] + lg[0, 0] * qp.u[0, 0] + h[0] >= -1e-9  # the recovery constraint holds
+    assert abs(qp.u[0, 0]) < 3.0  # with less deviation than the vertex
 
 
 def test_lie_derivatives_torch_equals_casadi_rebuild(dint):
@@ -163,6 +179,10 @@ def test_lie_derivatives_torch_equals_casadi_rebuild(dint):
             assert abs(hv[0] - h[i]) < 1e-9
             assert abs(gv @ ev["f"][i] - lf[i]) < 1e-9
             assert abs(gv @ ev["g"][i][:, 0] - lg[i, 0]) < 1e-9
+        # The compiled per-step path (few states) equals the batched torch path.
+        small = LieEvaluator(b)(x[:10])
+        for got, want in zip(small, (h[:10], lf[:10], lg[:10])):
+            assert np.abs(got - want).max() < 1e-9
 
 
 def test_bad_input_fails_clearly(pend_barrier, dint):

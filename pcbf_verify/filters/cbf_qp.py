@@ -7,17 +7,26 @@ projection onto it: that closed form is the fast path and the QP's test oracle.
 Feasibility is decided exactly, not from the solver's status: U is a polytope
 and the constraint is affine in u, so a feasible u exists iff the best vertex
 meets it, i.e. iff c(x) = max_v c_v(x) >= margin.
+
+Outside C (h_theta < 0) the certificate says nothing; the result says so
+(``feasible=False``, mode ``outside``).  The input there is, by default, still
+the QP solution when the QP is feasible: it enforces hdot >= -alpha(h) > 0, the
+exponential recovery of the lecture's appendix, with the least deviation.
+``outside="vertex"`` applies the best vertex instead (fastest recovery).
+Infeasible states always get the best vertex (the one maximizing L_f h + L_g h v).
 """
 
 from __future__ import annotations
 
 import time
 
+import clarabel
 import cvxpy as cp
 import numpy as np
+import scipy.sparse as sparse
 
 from pcbf_verify.filters.base import FilterResult, as_batch
-from pcbf_verify.filters.lie import lie_derivatives, polytope_interval
+from pcbf_verify.filters.lie import LieEvaluator, polytope_interval
 
 _ACCEPTED = ("optimal", "optimal_inaccurate")
 
@@ -27,9 +36,18 @@ class CBFQP:
 
     name = "cbf_qp"
 
-    def __init__(self, barrier, margin: float = 0.0, method: str = "auto", tol: float = 1e-7):
+    def __init__(
+        self, barrier, margin: float = 0.0, method: str = "auto", tol: float = 1e-7, outside: str = "qp",
+        qp_backend: str = "cvxpy",
+    ):
         if method not in ("auto", "closed_form", "qp"):
             raise ValueError(f"unknown method '{method}' (auto, closed_form, qp)")
+        if outside not in ("qp", "vertex"):
+            raise ValueError(f"unknown outside policy '{outside}' (qp, vertex)")
+        self.outside = outside
+        if qp_backend not in ("cvxpy", "clarabel"):
+            raise ValueError(f"unknown QP backend '{qp_backend}' (cvxpy, clarabel)")
+        self.qp_backend = qp_backend
         self.barrier = barrier
         self.system = barrier.system
         self.margin = float(margin)
@@ -39,6 +57,7 @@ class CBFQP:
             raise ValueError(f"the closed form needs one input; {self.system.name} has {m}")
         self.method = ("closed_form" if m == 1 else "qp") if method == "auto" else method
         self.vertices = self.system.inputs.vertices
+        self.lie = LieEvaluator(barrier)
         if m == 1:
             self.interval = polytope_interval(self.system.inputs.A, self.system.inputs.b)
         self._build_qp()
@@ -53,12 +72,18 @@ class CBFQP:
         self.problem = cp.Problem(cp.Minimize(cp.sum_squares(self.u - self.u_ref)), constraints)
         # DPP means cvxpy compiles the problem once and only swaps parameter values.
         assert self.problem.is_dpp(), "CBF-QP must be DPP so it is compiled only once"
+        # The same QP in Clarabel's own form (A u + s = b, s >= 0), for the direct backend:
+        # cvxpy's re-stuffing of parameters costs milliseconds, Clarabel's solve tens of microseconds.
+        self._P = sparse.csc_matrix(2.0 * np.eye(m))
+        self._settings = clarabel.DefaultSettings()
+        self._settings.verbose = False
+        self._cone = [clarabel.NonnegativeConeT(1 + len(self.system.inputs.b))]
 
     # --- pieces -----------------------------------------------------------------
 
     def constraint_data(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Return h_theta (N,), a = L_f h + alpha(h) - margin (N,) and L_g h (N, m)."""
-        h, lf, lg = lie_derivatives(self.barrier, x)
+        h, lf, lg = self.lie(x)
         return h, lf + self.barrier.alpha(h) - self.margin, lg
 
     def best_vertex(self, a: np.ndarray, lg: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -80,6 +105,8 @@ class CBFQP:
 
     def solve_qp(self, a: float, lg: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray | None, str]:
         """Return the Clarabel solution (or None) and the solver status for one state."""
+        if self.qp_backend == "clarabel":
+            return self._solve_clarabel(a, lg, u_ref)
         self.a.value = float(a)
         self.lg.value = np.asarray(lg, dtype=float)
         self.u_ref.value = np.asarray(u_ref, dtype=float)
@@ -91,6 +118,17 @@ class CBFQP:
         if status not in _ACCEPTED or self.u.value is None:
             return None, status
         return np.array(self.u.value, dtype=float), status
+
+    def _solve_clarabel(self, a: float, lg: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Return the solution of the same QP through Clarabel's native API (or None) and its status."""
+        A = sparse.csc_matrix(np.vstack([-np.asarray(lg, dtype=float)[None, :], self.system.inputs.A]))
+        b = np.concatenate([[float(a)], self.system.inputs.b])
+        q = -2.0 * np.asarray(u_ref, dtype=float)
+        sol = clarabel.DefaultSolver(self._P, q, A, b, self._cone, self._settings).solve()
+        status = str(sol.status)
+        if status not in ("Solved", "AlmostSolved"):
+            return None, status.lower()
+        return np.array(sol.x, dtype=float), status.lower()
 
     # --- the filter -------------------------------------------------------------
 
@@ -122,11 +160,12 @@ class CBFQP:
                         mode[i] = "fallback"  # solver failed although a vertex is feasible: use it, say so
                 u[i] = sol if sol is not None else vertex[i]
                 times[i] += time.perf_counter() - t0
-        u = np.where(solvable[:, None], u, vertex)
+        inside = h >= 0
+        use_vertex = ~solvable | (~inside if self.outside == "vertex" else False)
+        u = np.where(use_vertex[:, None], vertex, u)
         admissible = self._admissible_reference(u_des)
         # 1e-6: Clarabel meets its constraints to ~1e-8, so smaller changes are solver noise, not the filter.
         active = np.linalg.norm(u - admissible, axis=1) > 1e-6 * (1 + np.linalg.norm(admissible, axis=1))
-        inside = h >= 0
         mode[(mode == "nominal") & active] = "active"
         mode[~inside] = "outside"
         mode[~solvable] = "infeasible"

@@ -205,6 +205,9 @@ def simulate(
         raise ValueError(f"initial states must be finite with {system.n} columns")
     if dt <= 0 or t_final <= 0 or substeps < 1:
         raise ValueError("simulate needs dt > 0, t_final > 0 and substeps >= 1")
+    period = getattr(filt, "dt", None)
+    if period is not None and abs(period - dt) > 1e-12 * max(1.0, dt):
+        raise ValueError(f"'{getattr(filt, 'name', 'filter')}' plans with dt = {period}; simulate it with dt = {period}, not {dt}")
     safety = safety if safety is not None else getattr(filt, "barrier", None)
     if hasattr(filt, "reset"):
         filt.reset()

@@ -1,0 +1,164 @@
+"""Time per step of each safety filter, and the lecture's closed-loop comparison, as a Markdown table.
+
+    python benchmarks/bench_filters.py [--out benchmarks/results/filters.md] [--quick]
+
+Targets (one state per call, as a controller runs it): < 1 ms for the one-input
+closed form, < 5 ms for the Clarabel QP.  Written with the machine it ran on.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from pcbf_verify.barrier import Alpha, NeuralBarrier  # noqa: E402
+from pcbf_verify.filters import (  # noqa: E402
+    CBFQP,
+    BangBang,
+    BasicFilter,
+    GridValueFilter,
+    PredictiveFilter,
+    Unfiltered,
+    braking_value,
+    braking_value_grid,
+    lecture_reference,
+    lqr_backup,
+    sample_in_set,
+    simulate,
+)
+from pcbf_verify.filters.figures import comparison_table, set_area, table_markdown  # noqa: E402
+from pcbf_verify.systems import get_system  # noqa: E402
+
+
+def machine() -> str:
+    """Return a one-paragraph description of the machine."""
+    cpu = "unknown"
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                cpu = line.split(":", 1)[1].strip()
+                break
+    except OSError:
+        pass
+    return (
+        f"- platform: {platform.platform()}\n- python: {platform.python_version()}\n"
+        f"- os.cpu_count(): {os.cpu_count()}\n- CPU: {cpu}\n- torch threads: {torch.get_num_threads()}\n"
+        f"- load average (1, 5, 15 min) at the end: {', '.join(f'{v:.2f}' for v in os.getloadavg())} "
+        "(the machine is shared; a load above the core count inflates every number)\n"
+    )
+
+
+def per_step(filt, x: np.ndarray, u: np.ndarray, repeat: int) -> tuple[float, float, float]:
+    """Return median, mean and max milliseconds of one-state filter calls."""
+    times = []
+    for k in range(repeat):
+        i = k % len(x)
+        t0 = time.perf_counter()
+        filt(x[i : i + 1], u[i : i + 1], 0.0)
+        times.append(time.perf_counter() - t0)
+    t = 1e3 * np.array(times)
+    return float(np.median(t)), float(t.mean()), float(t.max())
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "filters.md"))
+    parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
+    args = parser.parse_args()
+    repeat = 60 if args.quick else 400
+    # One state per call: torch's intra-op threads only add synchronization (on a busy
+    # 2-core machine a 32x32 matmul took 30 ms with 2 threads, 0.05 ms with 1).
+    torch.set_num_threads(1)
+    rng = np.random.default_rng(0)
+
+    pend = get_system("pendulum_lqr")
+    qb = lqr_backup(pend)
+    quad = qb.barrier(gamma=1.0)
+    torch.manual_seed(0)
+    neural = NeuralBarrier(pend, hidden=(32, 32), alpha=Alpha(gamma=1.0))  # untrained: timing only
+    dint = get_system("double_integrator")
+    axes, V = braking_value_grid(dint, 241)
+    hj = GridValueFilter(dint, axes, V)
+    hj.eps = hj.switch_level(0.02)
+
+    xs = sample_in_set(pend, quad.h, 64, rng)
+    us = rng.uniform(-3, 3, (64, 1))
+    xd = sample_in_set(dint, braking_value, 64, rng)
+    ud = rng.uniform(-1, 1, (64, 1))
+    rows = []
+    cases = [
+        ("CBF-QP closed form", "quadratic (analytic)", CBFQP(quad, method="closed_form"), xs, us, 1.0),
+        ("CBF-QP closed form", "neural 2x32 tanh", CBFQP(neural, method="closed_form"), xs, us, 1.0),
+        ("CBF-QP Clarabel via cvxpy (DPP)", "quadratic (analytic)", CBFQP(quad, method="qp"), xs, us, 5.0),
+        ("CBF-QP Clarabel via cvxpy (DPP)", "neural 2x32 tanh", CBFQP(neural, method="qp"), xs, us, 5.0),
+        ("CBF-QP Clarabel direct", "quadratic (analytic)", CBFQP(quad, method="qp", qp_backend="clarabel"),
+         xs, us, 5.0),
+        ("CBF-QP Clarabel direct", "neural 2x32 tanh", CBFQP(neural, method="qp", qp_backend="clarabel"),
+         xs, us, 5.0),
+        ("basic (LQR backup)", "LQR ellipse", BasicFilter(pend, qb, qb.backup, qb.switch_threshold(0.01)), xs, us, None),
+        ("HJ least-restrictive", "braking value, 241^2 grid (double integrator)", hj, xd, ud, None),
+    ]
+    for name, barrier, filt, x, u, target in cases:
+        med, mean, mx = per_step(filt, x, u, repeat)
+        rows.append({"filter": name, "barrier": barrier, "median_ms": med, "mean_ms": mean, "max_ms": mx,
+                     "target_ms": target, "meets": None if target is None else med < target})
+    pf = PredictiveFilter(quad, horizon=10, dt=0.05)
+    x0 = sample_in_set(pend, quad.h, 2, rng)
+    r = simulate(pend, pf, lecture_reference(pend), x0, 2.0 if args.quick else 6.0, dt=0.05)
+    st = 1e3 * r.step_time.ravel()
+    rows.append({"filter": "predictive (IPOPT, N=10, warm start)", "barrier": "quadratic (analytic)",
+                 "median_ms": float(np.median(st)), "mean_ms": float(st.mean()), "max_ms": float(st.max()),
+                 "target_ms": None, "meets": None})
+
+    # The lecture's comparison on pendulum_lqr: lecture u_des from random states of C.
+    T = 4.0 if args.quick else 8.0
+    x0 = sample_in_set(pend, quad.h, 4 if args.quick else 10, rng)
+    runs = [
+        simulate(pend, CBFQP(quad), lecture_reference(pend), x0, T, dt=0.01, name="cbf_qp"),
+        simulate(pend, BasicFilter(pend, qb, qb.backup, qb.switch_threshold(0.01)), lecture_reference(pend), x0, T,
+                 dt=0.01, safety=quad, name="basic"),
+        simulate(pend, PredictiveFilter(quad, horizon=10, dt=0.05), lecture_reference(pend), x0, T, dt=0.05,
+                 name="predictive"),
+        simulate(pend, Unfiltered(pend), lecture_reference(pend), x0, T, dt=0.01, safety=quad, name="unfiltered"),
+    ]
+    area_C = set_area(quad.h, pend)
+    sizes = {"cbf_qp": area_C, "basic": area_C, "unfiltered": None, "predictive": None}
+    table = comparison_table(runs, sizes)
+    hj_area = set_area(lambda z: hj.value(z), dint, level=hj.eps)
+
+    out = Path(args.out)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    text = [
+        "# Safety filters: time per step and closed-loop comparison\n",
+        f"Command: `python benchmarks/bench_filters.py{' --quick' if args.quick else ''}` "
+        f"({time.strftime('%Y-%m-%d %H:%M UTC', time.gmtime())})\n",
+        "## Machine\n", machine(),
+        f"\n## Time per step (one state per call, {repeat} calls; predictive: closed loop, warm-started)\n",
+        table_markdown(rows),
+        "\n## Lecture comparison on pendulum_lqr (u_des: +3, -3, +3 for 2 s each, then the stabilizing law)\n",
+        f"Safe set size = area of the filter's invariant set in (theta, theta_dot): the LQR ellipse "
+        f"C = {{rho - x'Px >= 0}} for CBF-QP and basic ({area_C:.4g}; S has area "
+        f"{float(np.prod(np.subtract(*pend.safe_set_bounds()[::-1]))):.4g}, the viability kernel "
+        f"{pend.kernel_area:.4g}). The predictive filter's set is implicit (states from which the MPC is "
+        "feasible) and not tabulated. left_C / left_S: fraction of trajectories leaving beyond the "
+        "integration + zero-order-hold tolerance (see docs/filters.md).\n",
+        table_markdown(table),
+        f"\nHJ filter on the double integrator: {{V >= eps}} has area {hj_area:.4g} "
+        f"(eps = {hj.eps:.3g}; the kernel has {dint.kernel_area:.4g}).\n",
+    ]
+    out.write_text("\n".join(text))
+    print(out.read_text())
+
+
+if __name__ == "__main__":
+    main()
