@@ -24,18 +24,26 @@ Barrier = NeuralBarrier | AnalyticBarrier
 
 
 def _tanh(a: np.ndarray) -> np.ndarray:
-    """tanh through one exp of -2|a| (never overflows): about twice as fast as np.tanh, error <= 3e-16."""
-    t = np.abs(a)
-    t *= -2.0
-    np.exp(t, out=t)
-    return np.copysign((1.0 - t) / (1.0 + t), a)
+    """tanh as 2 / (1 + e^(-2a)) - 1 in place on one buffer: faster than np.tanh, error <= 3e-16.
+
+    e^(-2a) overflows to inf for a < -354, which gives exactly -1: the overflow is harmless.
+    """
+    t = np.multiply(a, -2.0)
+    with np.errstate(over="ignore"):
+        np.exp(t, out=t)
+    t += 1.0
+    np.divide(2.0, t, out=t)
+    t -= 1.0
+    return t
 
 
 def _act(name: str, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Activation value and derivative at pre-activations a."""
     if name == "tanh":
         z = _tanh(a)
-        return z, 1.0 - z * z
+        d = np.multiply(z, z)
+        np.subtract(1.0, d, out=d)
+        return z, d
     if name == "softplus":
         e = np.exp(-np.abs(a))
         z = np.maximum(a, 0.0) + np.log1p(e)
