@@ -25,12 +25,17 @@ TOL = 1e-9
 
 
 def _torch_truth(barrier: NeuralBarrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """h_theta, its gradient by torch autograd, and c_v, all from the torch path."""
-    sv = barrier.system_values(x)
-    xt = torch.as_tensor(x, dtype=torch.float64)
-    h_theta, grad = barrier.h_and_grad(xt, sv)
-    cv, _ = barrier.vertex_conditions(xt, sv)
-    return h_theta.detach().numpy(), grad.detach().numpy(), cv.detach().numpy()
+    """h_theta, its gradient by torch autograd of MLP^2, and c_v from them (independent of the barrier's own path)."""
+    ev = barrier.system.evaluate(x)
+    xt = torch.as_tensor(x, dtype=torch.float64).requires_grad_(True)
+    delta = barrier.delta(xt)
+    (grad_delta,) = torch.autograd.grad(delta.sum(), xt)
+    h_theta = ev["h"] - delta.detach().numpy()
+    grad = ev["grad_h"] - grad_delta.numpy()
+    lf = np.einsum("ni,ni->n", grad, ev["f"])
+    lg = np.einsum("ni,nim->nm", grad, ev["g"])
+    cv = lf[:, None] + lg @ barrier.system.inputs.vertices.T + barrier.alpha.gamma * h_theta[:, None]
+    return h_theta, grad, cv
 
 
 def _random_barrier(system, activation: str, seed: int, hidden=(16, 16)) -> NeuralBarrier:
