@@ -477,7 +477,7 @@ def _verdict_block(doc: Doc, cert: dict) -> None:
         segs = [B("Verdict: certified (level: statistical)."), T(" This is not a proof. ")]
         if stat:
             segs += [T("No counterexample was found by the searches and "), N(stat.get("samples")),
-                     T(" i.i.d. samples of C; with confidence 1 - beta = "), N(1 - float(stat.get("beta", 0.0))),
+                     T(" i.i.d. samples of C; with confidence 1 - beta, beta = "), N(stat.get("beta")),
                      T(", the probability that a point of C drawn like the samples violates the condition is at most "),
                      N(stat.get("violation_bound")), T(" (the bound ln(1/beta)/N).")]
         else:

@@ -315,7 +315,7 @@ def test_statistical_certificate_reads_as_statistical():
     validate_certificate(cert)
     md, tex = render_appendix(cert, [])
     assert "**Verdict: certified (level: statistical).** This is not a proof." in md
-    assert "0.0001382" in md  # ln(1/beta)/N, as stated in the certificate
+    assert "0.0001382" in md and "beta = 1e-06" in md  # ln(1/beta)/N and beta, as in the certificate
     assert "proved the claim" not in md
     cert["statistical"] = None
     assert any(e.startswith("statistical") for e in certificate_errors(cert))
