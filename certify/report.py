@@ -613,17 +613,18 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
         doc.para(T("None of the checks found a counterexample."))
 
     doc.subsection("Coverage of the viability kernel")
-    cov = cert.get("coverage")
-    if cov:
-        doc.para(T("Coverage is vol(C ∩ K)/vol(K) and leak is vol(C ∖ K) for the known viability kernel K; "
-                   "a leak above zero means C contains states that no admissible input keeps safe."))
-        doc.table(["quantity", "value"], [
-            ["area of S", [N(cov.get("area_S"))]], ["area of C", [N(cov.get("area_C"))]],
-            ["area of the kernel K", [N(cov.get("kernel_area"))]], ["coverage", [N(cov.get("coverage"))]],
-            ["leak", [N(cov.get("leak"))]],
-        ], "lr")
+    cov = cert.get("coverage") or {}
+    known = cov.get("kernel_area") is not None and cov.get("coverage") is not None
+    if known:
+        doc.para(T("Coverage is vol(C ∩ K)/vol(K) and leak is vol(C ∖ K) for the known viability kernel K, estimated "
+                   "on the grid; a leak above zero means C contains states that no admissible input keeps safe."))
     else:
         doc.para(T("No ground truth for the viability kernel is known for this system; coverage and leak are not reported."))
+    rows = [[label, [N(cov.get(key))]] for key, label in (
+        ("area_S", "area of S"), ("area_C", "area of C"), ("kernel_area", "area of the kernel K"),
+        ("coverage", "coverage"), ("leak", "leak")) if cov.get(key) is not None]
+    if rows:
+        doc.table(["quantity", "value"], rows, "lr")
 
     stat = cert.get("statistical")
     if stat:

@@ -319,3 +319,12 @@ def test_statistical_certificate_reads_as_statistical():
     assert "proved the claim" not in md
     cert["statistical"] = None
     assert any(e.startswith("statistical") for e in certificate_errors(cert))
+
+
+def test_coverage_without_a_kernel_reports_only_areas():
+    cert = HandCertification(plain_barrier(), "inconclusive", grid_n=10).to_dict()
+    cert["coverage"] = {"area_C": 12.5, "area_S": 99.0, "kernel_area": None, "coverage": None, "leak": None}
+    validate_certificate(cert)
+    md, _ = render_appendix(cert, [])
+    section = md.split("## Coverage of the viability kernel")[1].split("## ")[0]
+    assert "No ground truth" in section and "12.5" in section and "leak |" not in section
