@@ -13,13 +13,14 @@ import math
 import os
 import sys
 import time
+import traceback
 import warnings
 from pathlib import Path
 from typing import Any, Callable
 
 from pcbf_verify.errors import InputError
 
-EXIT_CERTIFIED, EXIT_REFUTED, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERRUPTED = 0, 1, 2, 3, 130
+EXIT_CERTIFIED, EXIT_REFUTED, EXIT_INPUT, EXIT_INCONCLUSIVE, EXIT_INTERNAL, EXIT_INTERRUPTED = 0, 1, 2, 3, 4, 130
 
 
 def _one_line(message: str) -> str:
@@ -27,7 +28,7 @@ def _one_line(message: str) -> str:
 
 
 def run_guarded(prog_name: str, fn: Callable[[], int]) -> int:
-    """Return ``fn()``; an InputError becomes one line on stderr and 2, Ctrl-C becomes 130."""
+    """Return ``fn()``; an InputError becomes one line on stderr and 2, Ctrl-C 130, a bug 4 with its traceback."""
     try:
         return int(fn())
     except InputError as exc:
@@ -43,6 +44,13 @@ def run_guarded(prog_name: str, fn: Callable[[], int]) -> int:
         except OSError:
             pass
         return 141  # 128 + SIGPIPE, as a shell reports it
+    except Exception as exc:
+        # Python's own exit status for an uncaught exception is 1, which a CI gate would read as "refuted".
+        # A bug gets its own code and keeps its traceback, so it can be reported.
+        traceback.print_exc(file=sys.stderr)
+        print(f"{prog_name}: internal error: {_one_line(f'{type(exc).__name__}: {exc}')[:300]} "
+              "(a bug in pcbf-verify, not a verdict; please report it with the traceback above)", file=sys.stderr)
+        return EXIT_INTERNAL
 
 
 class ArgumentParser(argparse.ArgumentParser):
@@ -89,6 +97,7 @@ exit codes:
   1  refuted: a re-checked counterexample x* with h_theta(x*) >= 0 and c(x*) < margin
   2  usage or input error (bad arguments, unreadable or invalid model file, unknown system)
   3  inconclusive: nothing refuted, nothing proved within the budget
+  4  internal error (a bug in pcbf-verify, printed with its traceback; not a verdict)
   130 interrupted
 
 The report folder holds certificate.json, appendix.md, appendix.tex, junit.xml and figures/;

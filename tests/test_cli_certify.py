@@ -260,3 +260,15 @@ def test_progress_goes_to_stderr_and_is_off_in_ci(monkeypatch, capsys):
     assert progress_enabled(quiet=False) is False
     monkeypatch.delenv("CI")
     assert progress_enabled(quiet=True) is False
+
+
+def test_a_bug_is_exit_4_never_a_verdict(tmp_path, model_file, monkeypatch, capsys):
+    def broken(*args, **kwargs):
+        raise RuntimeError("something inside broke")
+
+    monkeypatch.setattr(certify.run, "certify_barrier", broken)
+    assert certify_main([str(model_file), "--out", str(tmp_path / "r")]) == 4
+    out, err = capsys.readouterr()
+    assert out == "" and "Traceback" in err
+    assert err.splitlines()[-1].startswith("pcbf-certify: internal error: RuntimeError: something inside broke")
+    assert list(tmp_path.iterdir()) == []
