@@ -203,7 +203,7 @@ def _grid_points(barrier: Barrier, resolution: int, max_points: int, seed: int):
         per_axis = [int(resolution)] * 2
     else:
         lo, hi = sampling_box(barrier)
-        per_axis = [max(2, int(np.floor(max_points ** (1.0 / 3.0))))] * 3 if n == 3 else None
+        per_axis = [max(2, int(np.floor(max_points ** (1.0 / 3.0) + 1e-9)))] * 3 if n == 3 else None
     if per_axis is not None:
         axes = [lo[i] + (np.arange(k) + 0.5) * (hi[i] - lo[i]) / k for i, k in enumerate(per_axis)]
         mesh = np.meshgrid(*axes, indexing="ij")

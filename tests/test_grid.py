@@ -138,3 +138,26 @@ def test_grid_flags_non_finite_values():
     result = grid_check(barrier, resolution=100)
     assert result.figures["non_finite"] > 0
     assert result.status in ("failed", "inconclusive")
+
+
+def test_three_dimensions_use_a_coarser_grid_with_the_right_volume():
+    from pcbf_verify.systems import ControlAffineSystem, InputPolytope
+
+    x = ca.SX.sym("x", 3)
+    system = ControlAffineSystem(
+        name="ball3", x=x, f=ca.SX.zeros(3, 1), g=ca.SX.eye(3), h=1.0 - ca.sumsqr(x),
+        state_lo=(-1.5,) * 3, state_hi=(1.5,) * 3, inputs=InputPolytope.box([-1.0] * 3, [1.0] * 3),
+        state_names=("a", "b", "c"), input_names=("u", "v", "w"),
+    )
+    barrier = AnalyticBarrier(system, system.h)
+    result = grid_check(barrier, max_points=64_000)
+    assert result.figures["layout"] == "grid" and result.figures["resolution"] == [40, 40, 40]
+    assert abs(result.figures["area_C"] - 4 / 3 * np.pi) < 0.02 * 4 / 3 * np.pi
+    # x' = u with |u_i| <= 1: c = 2 sum |x_i| + h >= 0 on the ball, so nothing violates.
+    assert result.status == "passed"
+
+
+def test_bad_resolution_is_refused():
+    system = get_system("double_integrator")
+    with pytest.raises(ValueError, match="resolution"):
+        grid_check(AnalyticBarrier(system, system.h), resolution=1)
