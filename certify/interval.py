@@ -833,6 +833,8 @@ class BarrierBounds:
     """Enclosures over K boxes of h_theta (K,), grad h_theta (K,n), c_v (K,k) and lb of c = max_v c_v.
 
     ``mid_h_theta`` and ``mid_c_v`` enclose the values at the box centres ``mid``.
+    ``c_lower_in_set`` (when a level was given) is a lower bound of c valid only on the
+    part of each box where h_theta >= level; it is at least ``c_lower``.
     """
 
     h_theta: Interval
@@ -842,6 +844,35 @@ class BarrierBounds:
     mid: np.ndarray
     mid_h_theta: Interval
     mid_c_v: Interval | None
+    c_lower_in_set: np.ndarray | None = None
+
+
+LAGRANGE_FACTORS = (0.5, 1.0, 2.0)
+
+
+def _lower_in_set(at_mid: dict, box: dict, dx: Interval, level: float) -> np.ndarray:
+    """Return a lower bound of c on {x in B : h_theta(x) >= level}, by a Lagrangian relaxation.
+
+    For any lam >= 0, phi_v = c_v - lam (h_theta - level) >= L on all of B implies
+    c >= c_v >= L + lam (h_theta - level) >= L where h_theta >= level.  phi_v is bounded
+    by its mean-value form; lam is a heuristic (any value >= 0 is sound): the one that
+    makes the centre gradient of phi_v orthogonal to grad h_theta, and a few multiples.
+    """
+    G, Gh = box["grad_c_v"], box["grad"]  # (K, k, n), (K, n)
+    gc = 0.5 * (G.lo + G.hi)
+    gh = 0.5 * (Gh.lo + Gh.hi)
+    with np.errstate(all="ignore"):
+        lam0 = np.einsum("kvn,kn->kv", gc, gh) / np.maximum(np.einsum("kn,kn->k", gh, gh), 1e-300)[:, None]
+    lam0 = np.where(np.isfinite(lam0), np.maximum(lam0, 0.0), 0.0)
+    h_shift = sub(at_mid["h_theta"], Interval(np.float64(level)))[:, None]  # (K, 1)
+    best = np.full(lam0.shape[0], -_INF)
+    for factor in LAGRANGE_FACTORS:
+        lam = Interval(factor * lam0)  # exact floats >= 0, used as given
+        phi_mid = sub(at_mid["c_v"], mul(lam, h_shift))
+        grad_phi = sub(G, mul(lam[:, :, None], Gh[:, None, :]))
+        phi = _mean_value(phi_mid, grad_phi, dx[:, None, :])
+        best = np.maximum(best, np.max(phi.lo, axis=1))
+    return best
 
 
 def _mean_value(center: Interval, deriv: Interval, dx: Interval) -> Interval:
@@ -850,13 +881,19 @@ def _mean_value(center: Interval, deriv: Interval, dx: Interval) -> Interval:
 
 
 def barrier_bounds(
-    barrier, lo: np.ndarray, hi: np.ndarray, mean_value: bool = True, condition: bool = True
+    barrier,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    mean_value: bool = True,
+    condition: bool = True,
+    level: float | None = None,
 ) -> BarrierBounds:
     """Return rigorous enclosures of h_theta, its gradient, each c_v and lb(c) over boxes (K, n).
 
     Works for NeuralBarrier (matrix form) and AnalyticBarrier (graph walk).  With
     ``mean_value`` the natural form is intersected with the first-order Taylor form
-    around the box centres; ``condition=False`` bounds h_theta only (cheaper).
+    around the box centres; ``condition=False`` bounds h_theta only (cheaper); a
+    ``level`` adds ``c_lower_in_set``, a bound of c on {h_theta >= level} within each box.
     """
     lo = np.atleast_2d(np.asarray(lo, dtype=float))
     hi = np.atleast_2d(np.asarray(hi, dtype=float))
@@ -878,6 +915,11 @@ def barrier_bounds(
         if condition:
             c_v = intersect(c_v, _mean_value(at_mid["c_v"], box["grad_c_v"], dx[:, None, :]))
     c_lower = None if c_v is None else np.max(c_v.lo, axis=1)
+    c_in_set = None
+    if condition and level is not None:
+        c_in_set = c_lower
+        if mean_value:
+            c_in_set = np.maximum(c_lower, _lower_in_set(at_mid, box, dx, float(level)))
     return BarrierBounds(
         h_theta=h_theta,
         grad=box.get("grad"),
@@ -886,4 +928,5 @@ def barrier_bounds(
         mid=mid,
         mid_h_theta=at_mid["h_theta"],
         mid_c_v=at_mid.get("c_v"),
+        c_lower_in_set=c_in_set,
     )

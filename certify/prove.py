@@ -227,9 +227,10 @@ def _decide_condition(barrier, margin: float, level: float, mean_value: bool):
         rest = np.flatnonzero(~(outside | proved))
         cex: list[Counterexample] = []
         if len(rest):
-            bb = barrier_bounds(barrier, lo[rest], hi[rest], mean_value=mean_value)
+            bb = barrier_bounds(barrier, lo[rest], hi[rest], mean_value=mean_value, level=level)
             out2 = bb.h_theta.hi < level
-            low2 = np.maximum(bb.c_lower, lower[rest])
+            # c_lower_in_set bounds c only where h_theta >= level, which is all the claim needs.
+            low2 = np.maximum(bb.c_lower_in_set, lower[rest])
             pr2 = ~out2 & ok(low2)
             outside[rest[out2]] = True
             proved[rest[pr2]] = True

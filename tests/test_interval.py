@@ -344,6 +344,15 @@ def test_barrier_bounds_enclose_condition(system_name, activation):
             assert np.all(bb.h_theta.contains(ev["h_theta"]))
             assert np.all(bb.c_v.contains(ev["c_v"]))
             assert np.all(bb.c_lower <= ev["c"])
+        # The in-set bound holds wherever h_theta >= level inside the box (level chosen so many boxes straddle it).
+        level = float(np.median(barrier.h(c)))
+        bl = barrier_bounds(barrier, lo, hi, mean_value=mv, level=level)
+        assert np.all(bl.c_lower_in_set >= bl.c_lower)
+        for _rep in range(5):
+            x = np.clip(lo + (hi - lo) * rng.random((K, n)), lo, hi)
+            ev = barrier.evaluate(x)
+            in_set = ev["h_theta"] >= level
+            assert np.all(bl.c_lower_in_set[in_set] <= ev["c"][in_set])
         mid_ev = barrier.evaluate(bb.mid)
         assert np.all(bb.mid_h_theta.contains(mid_ev["h_theta"]))
         assert np.all(bb.mid_c_v.contains(mid_ev["c_v"]))

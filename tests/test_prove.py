@@ -284,3 +284,21 @@ def test_three_dimensional_lyapunov_barrier_is_proved():
     assert res.status == "passed", res.summary
     # And the refutation side in 3-D: h itself is not a barrier.
     assert prove(AnalyticBarrier(system, system.h), max_seconds=30).status == "failed"
+
+
+@pytest.mark.parametrize("make", [_double_integrator_barrier, _pendulum_barrier])
+def test_proved_margin_is_tight_against_a_dense_grid(make):
+    """The proof reaches within 0.005 of the sampled minimum of c on C, and refutes margins above it.
+
+    A sound proof at margin m needs min_C c >= m, and the grid minimum is at or above the true minimum,
+    so passing at grid_min - 0.005 is consistent; a margin above the grid minimum must be refuted.
+    """
+    system, barrier, P, rho = make()
+    half = np.sqrt(rho * np.diag(np.linalg.inv(P)))  # the ellipse's bounding box
+    g0, g1 = np.linspace(-half[0], half[0], 401), np.linspace(-half[1], half[1], 401)
+    grid = np.stack(np.meshgrid(g0, g1, indexing="ij"), -1).reshape(-1, 2)
+    ev = barrier.evaluate(grid)
+    grid_min = ev["c"][ev["h_theta"] >= 0].min()
+    assert prove(barrier, margin=grid_min - 0.005).status == "passed"
+    res = prove(barrier, margin=grid_min + 0.002)
+    assert res.status == "failed" and res.counterexamples[0].c < grid_min + 0.002
