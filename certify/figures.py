@@ -86,8 +86,10 @@ def _indicator_contour(ax, a0, a1, mask: np.ndarray, colour: str, style: str = "
 
 def sets_figure(cert: dict, barrier, folder: Path) -> str | None:
     """Draw S, {h >= 0}, C = {h_theta >= 0} and the viability kernel (where known); return the stem or None."""
-    if barrier is None or len(cert["system"]["state_names"]) < 2:
+    if barrier is None:
         return None
+    if len(cert["system"]["state_names"]) == 1:
+        return _sets_figure_1d(cert, barrier, folder)
     system = barrier.system
     a0, a1, pts = _plane(cert, SET_RESOLUTION)
     shape = (len(a0), len(a1))
@@ -115,6 +117,33 @@ def sets_figure(cert: dict, barrier, folder: Path) -> str | None:
     _labels(ax, cert)
     ax.set_title(_slice_title(cert, "Safe sets"))
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
+    return _save(fig, folder, "sets")
+
+
+def _sets_figure_1d(cert: dict, barrier, folder: Path) -> str:
+    """One state: h, h_theta and c along X, with C and S shaded; return the stem."""
+    dom = cert["claim"]["domain"]
+    xs = np.linspace(dom["state_lo"][0], dom["state_hi"][0], 2001)[:, None]
+    ev = barrier.evaluate(xs)
+    in_s = np.asarray(barrier.system.in_true_safe_set(xs), dtype=bool)
+    in_c = np.asarray(ev["h_theta"]) >= 0
+    fig = Figure(figsize=(6.0, 3.6))
+    ax = fig.add_subplot()
+    x = xs[:, 0]
+    ax.fill_between(x, 0, 1, where=in_s, transform=ax.get_xaxis_transform(), color="#eeeeee", label="S (true safe set)")
+    ax.fill_between(x, 0, 1, where=in_c, transform=ax.get_xaxis_transform(), color="#9ecae1", alpha=0.6,
+                    label=r"$C = \{h_\theta \geq 0\}$")
+    ax.plot(x, ev["h"], color="#ff7f00", linestyle="dashed", label="h")
+    ax.plot(x, ev["h_theta"], color="#377eb8", label=r"$h_\theta$")
+    ax.plot(x, np.where(in_c, ev["c"], np.nan), color="#4daf4a", label="c on C")
+    ax.axhline(float(cert["claim"]["margin"]), color="black", linewidth=0.8)
+    pts = [c["x"][0] for c in cert.get("counterexamples", [])]
+    if pts:
+        ax.plot(pts, [c["c"] for c in cert["counterexamples"]], "x", color="#e41a1c", markeredgewidth=2,
+                label="counterexample")
+    ax.set_xlabel(cert["system"]["state_names"][0])
+    ax.set_title("Safe sets and margin (one state)")
+    ax.legend(loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
     return _save(fig, folder, "sets")
 
 

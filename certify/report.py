@@ -505,6 +505,9 @@ def _figure_caption(stem: str, cert: dict) -> list[Seg]:
                         + ", ".join(f"{n} = {c:.4g}" for n, c in zip(names[2:], centre[2:]))
                         + " (the centre of X); it does not show all of C.")]
     has_kernel = bool(cert["system"].get("kernel_description"))
+    if stem == "sets" and len(names) == 1:
+        return [T("Along the single state: h (dashed), "), H_THETA, T(" and c on C; C shaded blue, S grey; the black "
+                  "line is c = m and crosses mark counterexamples at their value of c.")]
     if stem == "sets":
         return [T("The true safe set S (solid), {h "), GEQ, T(" 0} (dashed), C = {"), H_THETA, T(" "), GEQ,
                 T(" 0} (filled)"), T(", the analytic viability kernel (dotted)" if has_kernel else ""),

@@ -328,3 +328,20 @@ def test_coverage_without_a_kernel_reports_only_areas():
     md, _ = render_appendix(cert, [])
     section = md.split("## Coverage of the viability kernel")[1].split("## ")[0]
     assert "No ground truth" in section and "12.5" in section and "leak |" not in section
+
+
+def test_one_state_system_gets_a_line_figure(tmp_path):
+    import casadi as ca
+
+    from pcbf_verify.barrier import AnalyticBarrier
+    from pcbf_verify.systems import ControlAffineSystem, InputPolytope
+
+    x = ca.SX.sym("x", 1)
+    system = ControlAffineSystem(name="one", x=x, f=x, g=ca.SX.ones(1, 1), h=1 - x**2, state_lo=(-2,), state_hi=(2,),
+                                 inputs=InputPolytope.box([-0.5], [0.5]), state_names=("x",), input_names=("u",))
+    barrier = AnalyticBarrier(system, 1 - x**2)
+    cert = HandCertification.__new__(HandCertification)
+    cert.barrier, cert.verdict, cert.level, cert.exit_code, cert.checks, cert.cex = barrier, "inconclusive", None, 3, [], []
+    folder = write_report(cert, tmp_path / "one", barrier=barrier)
+    assert sorted(p.name for p in (folder / "figures").iterdir()) == ["sets.pdf", "sets.png"]
+    assert "Along the single state" in (folder / "appendix.md").read_text()
