@@ -77,14 +77,18 @@ def _initial_boxes(
         # About a thousand boxes to start: one batch that sees the whole box at once.
         per = max(1, int(math.ceil(target ** (1.0 / max(n_free, 1)))))
         splits = [per if f else 1 for f in free]
-    elif isinstance(splits, int):
-        splits = [splits if f else 1 for f in free]
+    elif isinstance(splits, (int, np.integer)) and not isinstance(splits, bool):
+        splits = [int(splits) if f else 1 for f in free]
     else:
-        splits = [int(s) if f else 1 for s, f in zip(splits, free)]
-        if len(splits) != n:
-            raise InputError(f"initial_splits needs one count per state ({n})")
-    if any(s < 1 for s in splits):
-        raise InputError("initial_splits must be positive")
+        try:
+            given = [int(s) for s in splits]
+        except (TypeError, ValueError):
+            raise InputError(f"initial_splits must be an integer or one integer per state, got {splits!r}") from None
+        if len(given) != n:
+            raise InputError(f"initial_splits needs one count per state ({n}), got {len(given)}")
+        splits = [s if f else 1 for s, f in zip(given, free)]
+    if any(s < 1 for s in splits) or math.prod(splits) > 10_000_000:
+        raise InputError("initial_splits must be positive and give at most 10^7 boxes")
     edges = [np.linspace(lo[i], hi[i], splits[i] + 1) for i in range(n)]
     edges = [np.concatenate([[lo[i]], e[1:-1], [hi[i]]]) for i, e in enumerate(edges)]
     idx = np.stack(np.meshgrid(*[np.arange(s) for s in splits], indexing="ij"), axis=-1).reshape(-1, n)

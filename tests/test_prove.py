@@ -182,7 +182,18 @@ def test_high_dimension_is_skipped():
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"margin": float("nan")}, {"level": float("inf")}, {"max_boxes": 0}, {"batch": -1}, {"max_seconds": 0}]
+    "kwargs",
+    [
+        {"margin": float("nan")},
+        {"level": float("inf")},
+        {"max_boxes": 0},
+        {"batch": -1},
+        {"max_seconds": 0},
+        {"initial_splits": "four"},
+        {"initial_splits": [4]},
+        {"initial_splits": 0},
+        {"margin": "0.1"},
+    ],
 )
 def test_bad_arguments_raise_input_error(kwargs):
     """Bad arguments are an InputError (one line, exit code 2 in the CLI), never a traceback deeper down."""
