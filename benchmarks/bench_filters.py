@@ -132,7 +132,17 @@ def main() -> None:
         simulate(pend, Unfiltered(pend), lecture_reference(pend), x0, T, dt=0.01, safety=quad, name="unfiltered"),
     ]
     area_C = set_area(quad.h, pend)
-    sizes = {"cbf_qp": area_C, "basic": area_C, "unfiltered": None, "predictive": None}
+    # The predictive filter's safe set is implicit: the states of S from which the MPC is feasible.
+    pts = 11 if args.quick else 25
+    lo, hi = pend.safe_set_bounds()
+    g = np.stack([a.ravel() for a in np.meshgrid(*[np.linspace(lo[i], hi[i], pts) for i in range(2)])], axis=1)
+    mpc = PredictiveFilter(quad, horizon=10, dt=0.05)
+    ok = []
+    for xi in g:
+        mpc.reset()
+        ok.append(mpc.plan(xi, np.zeros(1))[0] is not None)
+    area_mpc = float(np.mean(ok) * np.prod(hi - lo))
+    sizes = {"cbf_qp": area_C, "basic": area_C, "unfiltered": None, "predictive": area_mpc}
     table = comparison_table(runs, sizes)
     hj_area = set_area(lambda z: hj.value(z), dint, level=hj.eps)
 
@@ -149,8 +159,8 @@ def main() -> None:
         f"Safe set size = area of the filter's invariant set in (theta, theta_dot): the LQR ellipse "
         f"C = {{rho - x'Px >= 0}} for CBF-QP and basic ({area_C:.4g}; S has area "
         f"{float(np.prod(np.subtract(*pend.safe_set_bounds()[::-1]))):.4g}, the viability kernel "
-        f"{pend.kernel_area:.4g}). The predictive filter's set is implicit (states from which the MPC is "
-        "feasible) and not tabulated. left_C / left_S: fraction of trajectories leaving beyond the "
+        f"{pend.kernel_area:.4g}). The predictive filter's set is implicit: the states of S's box from which "
+        f"the MPC (N = 10, dt = 0.05 s, cold start) is feasible, on a {pts}x{pts} grid ({area_mpc:.4g}). left_C / left_S: fraction of trajectories leaving beyond the "
         "integration + zero-order-hold tolerance (see docs/filters.md).\n",
         table_markdown(table),
         f"\nHJ filter on the double integrator: {{V >= eps}} has area {hj_area:.4g} "
