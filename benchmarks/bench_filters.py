@@ -24,7 +24,6 @@ sys.path.insert(0, str(ROOT))
 from pcbf_verify.barrier import Alpha, NeuralBarrier  # noqa: E402
 from pcbf_verify.filters import (  # noqa: E402
     CBFQP,
-    BangBang,
     BasicFilter,
     GridValueFilter,
     PredictiveFilter,
@@ -105,7 +104,8 @@ def main() -> None:
          xs, us, 5.0),
         ("CBF-QP Clarabel direct", "neural 2x32 tanh", CBFQP(neural, method="qp", qp_backend="clarabel"),
          xs, us, 5.0),
-        ("basic (LQR backup)", "LQR ellipse", BasicFilter(pend, qb, qb.backup, qb.switch_threshold(0.01)), xs, us, None),
+        ("basic (LQR backup)", "LQR ellipse", BasicFilter(pend, qb, qb.backup, qb.switch_threshold(0.01)),
+         xs, us, None),
         ("HJ least-restrictive", "braking value, 241^2 grid (double integrator)", hj, xd, ud, None),
     ]
     for name, barrier, filt, x, u, target in cases:
@@ -160,7 +160,8 @@ def main() -> None:
         f"C = {{rho - x'Px >= 0}} for CBF-QP and basic ({area_C:.4g}; S has area "
         f"{float(np.prod(np.subtract(*pend.safe_set_bounds()[::-1]))):.4g}, the viability kernel "
         f"{pend.kernel_area:.4g}). The predictive filter's set is implicit: the states of S's box from which "
-        f"the MPC (N = 10, dt = 0.05 s, cold start) is feasible, on a {pts}x{pts} grid ({area_mpc:.4g}). left_C / left_S: fraction of trajectories leaving beyond the "
+        f"the MPC (N = 10, dt = 0.05 s, cold start) is feasible, on a {pts}x{pts} grid ({area_mpc:.4g}). "
+        "left_C / left_S: fraction of trajectories leaving beyond the "
         "integration + zero-order-hold tolerance (see docs/filters.md).\n",
         table_markdown(table),
         f"\nHJ filter on the double integrator: {{V >= eps}} has area {hj_area:.4g} "

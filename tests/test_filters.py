@@ -32,8 +32,8 @@ from pcbf_verify.filters import (
     sample_in_set,
     simulate,
 )
-from pcbf_verify.filters.lie import LieEvaluator
 from pcbf_verify.filters.figures import comparison_table, plot_closed_loop, set_area, table_markdown
+from pcbf_verify.filters.lie import LieEvaluator
 from pcbf_verify.filters.robust import (
     check_robust_condition,
     disturbance_bound,
@@ -197,6 +197,11 @@ def test_bad_input_fails_clearly(pend_barrier, dint):
         GridValueFilter(dint, [np.linspace(0, 1, 5)] * 2, np.zeros((5, 4)))
     with pytest.raises(InputError):
         lie_derivatives(object(), np.zeros((1, 2)))
+    with pytest.raises(InputError, match="columns"):  # the CLI's one-line error, not a traceback
+        f(np.zeros((2, 5)), np.zeros((2, 1)))
+    with pytest.raises(InputError, match="dt = 0.05"):
+        simulate(dint, PredictiveFilter(AnalyticBarrier(dint, 1 - (dint.x[0] / 5) ** 2), horizon=2, dt=0.05),
+                 BangBang(dint), np.zeros((1, 2)), 1.0, dt=0.01)
 
 
 # --- closed loop ------------------------------------------------------------------------

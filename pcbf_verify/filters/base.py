@@ -7,6 +7,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from pcbf_verify.errors import InputError
+
+
+class FilterInputError(InputError, ValueError):
+    """Bad arguments to a filter or a simulation: one line for the CLI (InputError), a ValueError for Python callers."""
+
 # Modes a filter reports per state (strings so they read well in tables):
 #   nominal     u_des passed unchanged (clipped to U if it was outside)
 #   active      the safety constraint changed u_des
@@ -42,14 +48,14 @@ def as_batch(x: np.ndarray, u_des: np.ndarray, n: int, m: int) -> tuple[np.ndarr
     if x.ndim == 1:
         x = x[None, :]
     if x.shape[1] != n:
-        raise ValueError(f"states must have {n} columns, got shape {x.shape}")
+        raise FilterInputError(f"states must have {n} columns, got shape {x.shape}")
     u_des = np.asarray(u_des, dtype=float)
     if u_des.ndim <= 1:
         u_des = np.broadcast_to(u_des.reshape(1, -1) if u_des.size else u_des, (len(x), m))
     if u_des.shape != (len(x), m):
-        raise ValueError(f"u_des must have shape ({len(x)}, {m}), got {u_des.shape}")
+        raise FilterInputError(f"u_des must have shape ({len(x)}, {m}), got {u_des.shape}")
     if not (np.all(np.isfinite(x)) and np.all(np.isfinite(u_des))):
-        raise ValueError("states and desired inputs must be finite")
+        raise FilterInputError("states and desired inputs must be finite")
     return x, np.array(u_des, dtype=float)
 
 

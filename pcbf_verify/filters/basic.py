@@ -19,7 +19,7 @@ import casadi as ca
 import numpy as np
 import scipy.linalg
 
-from pcbf_verify.filters.base import FilterResult, as_batch, clip_to_box
+from pcbf_verify.filters.base import FilterInputError, FilterResult, as_batch, clip_to_box
 from pcbf_verify.filters.lie import polytope_interval
 
 
@@ -29,7 +29,7 @@ def linearize(system, x0: np.ndarray | None = None) -> tuple[np.ndarray, np.ndar
     jac = ca.Function("lin", [system.x], [system.f, ca.jacobian(system.f, system.x), system.g])
     f0, A, B = (np.array(v, dtype=float) for v in jac(x0))
     if np.max(np.abs(f0)) > 1e-9:
-        raise ValueError(f"x0 is not an equilibrium of {system.name} (|f(x0)| = {np.max(np.abs(f0)):.3g})")
+        raise FilterInputError(f"x0 is not an equilibrium of {system.name} (|f(x0)| = {np.max(np.abs(f0)):.3g})")
     return A, B.reshape(system.n, system.m)
 
 
@@ -51,9 +51,9 @@ def _input_halfwidths(system) -> tuple[np.ndarray, np.ndarray]:
     elif system.m == 1:
         lo, hi = (np.array([v]) for v in polytope_interval(inputs.A, inputs.b))
     else:
-        raise ValueError("the LQR level needs a box U (or one input)")
+        raise FilterInputError("the LQR level needs a box U (or one input)")
     if np.any(lo > 0) or np.any(hi < 0):
-        raise ValueError("u = 0 must lie in U for a linear backup")
+        raise FilterInputError("u = 0 must lie in U for a linear backup")
     return np.eye(system.m), np.minimum(-lo, hi)
 
 
@@ -98,12 +98,14 @@ class QuadraticBarrier:
             rate = max(rate, float(np.max(2 * np.einsum("ni,ij,nj->n", pts, self.P, xdot))))
         level = factor * dt * rate
         if level >= self.rho:
-            raise ValueError(f"dt = {dt} is too long for this ellipse (switching level {level:.3g} >= rho {self.rho:.3g})")
+            raise FilterInputError(
+                f"dt = {dt} is too long for this ellipse (switching level {level:.3g} >= rho {self.rho:.3g})"
+            )
         return level
 
     def barrier(self, gamma: float = 1.0):
         """Return the AnalyticBarrier h_theta = rho - x' P x with alpha(s) = gamma s."""
-        from pcbf_verify.barrier import AnalyticBarrier, Alpha
+        from pcbf_verify.barrier import Alpha, AnalyticBarrier
 
         x = self.system.x
         expr = self.rho - ca.mtimes([x.T, ca.DM(self.P), x])
@@ -145,7 +147,7 @@ def quadratic_barrier(
     A, B = linearize(system)
     A_K = A + B @ K
     if np.max(np.linalg.eigvals(A_K).real) >= 0:
-        raise ValueError("u = K x does not stabilize the linearization")
+        raise FilterInputError("u = K x does not stabilize the linearization")
     if P is None:
         Q = np.eye(system.n) if Q is None else np.asarray(Q, dtype=float)
         P = scipy.linalg.solve_continuous_lyapunov(A_K.T, -Q)
@@ -172,7 +174,7 @@ def quadratic_barrier(
             break
         rho *= shrink
     else:
-        raise ValueError("no level of x' P x passed the sampled checks")
+        raise FilterInputError("no level of x' P x passed the sampled checks")
     checks = {"levels": levels, "rho": rho, "samples": samples}
     return QuadraticBarrier(system=system, K=K, P=P, rho=float(rho), checks=checks)
 

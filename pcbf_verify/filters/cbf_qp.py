@@ -25,7 +25,7 @@ import cvxpy as cp
 import numpy as np
 import scipy.sparse as sparse
 
-from pcbf_verify.filters.base import FilterResult, as_batch
+from pcbf_verify.filters.base import FilterInputError, FilterResult, as_batch
 from pcbf_verify.filters.lie import LieEvaluator, polytope_interval
 
 _ACCEPTED = ("optimal", "optimal_inaccurate")
@@ -41,12 +41,12 @@ class CBFQP:
         qp_backend: str = "cvxpy",
     ):
         if method not in ("auto", "closed_form", "qp"):
-            raise ValueError(f"unknown method '{method}' (auto, closed_form, qp)")
+            raise FilterInputError(f"unknown method '{method}' (auto, closed_form, qp)")
         if outside not in ("qp", "vertex"):
-            raise ValueError(f"unknown outside policy '{outside}' (qp, vertex)")
+            raise FilterInputError(f"unknown outside policy '{outside}' (qp, vertex)")
         self.outside = outside
         if qp_backend not in ("cvxpy", "clarabel"):
-            raise ValueError(f"unknown QP backend '{qp_backend}' (cvxpy, clarabel)")
+            raise FilterInputError(f"unknown QP backend '{qp_backend}' (cvxpy, clarabel)")
         self.qp_backend = qp_backend
         self.barrier = barrier
         self.system = barrier.system
@@ -54,7 +54,7 @@ class CBFQP:
         self.tol = float(tol)
         m = self.system.m
         if method == "closed_form" and m != 1:
-            raise ValueError(f"the closed form needs one input; {self.system.name} has {m}")
+            raise FilterInputError(f"the closed form needs one input; {self.system.name} has {m}")
         self.method = ("closed_form" if m == 1 else "qp") if method == "auto" else method
         self.vertices = self.system.inputs.vertices
         self.lie = LieEvaluator(barrier)

@@ -54,7 +54,7 @@ def plot_closed_loop(
     results: list[SimulationResult], system, barrier=None, path: str | Path | None = None,
     max_trajectories: int = 10, axes_states: tuple[int, int] = (0, 1),
 ):
-    """Return a figure with, per filter, the trajectories over S, C (and the kernel), u(t) with its limits and h_theta(t)."""
+    """Return a figure with, per filter: trajectories over S, C and the kernel; u(t) and its limits; h_theta(t)."""
     import matplotlib
 
     matplotlib.use("Agg")

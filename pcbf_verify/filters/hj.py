@@ -16,7 +16,7 @@ import time
 import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
-from pcbf_verify.filters.base import FilterResult, as_batch
+from pcbf_verify.filters.base import FilterInputError, FilterResult, as_batch
 
 
 class GridValueFilter:
@@ -28,13 +28,13 @@ class GridValueFilter:
         axes = [np.asarray(a, dtype=float) for a in axes]
         values = np.asarray(values, dtype=float)
         if len(axes) != system.n:
-            raise ValueError(f"{system.name} has {system.n} states but the grid has {len(axes)} axes")
+            raise FilterInputError(f"{system.name} has {system.n} states but the grid has {len(axes)} axes")
         if values.shape != tuple(len(a) for a in axes):
-            raise ValueError(f"values have shape {values.shape}, the axes need {tuple(len(a) for a in axes)}")
+            raise FilterInputError(f"values have shape {values.shape}, the axes need {tuple(len(a) for a in axes)}")
         if any(len(a) < 3 or np.any(np.diff(a) <= 0) for a in axes):
-            raise ValueError("every grid axis needs at least 3 strictly increasing points")
+            raise FilterInputError("every grid axis needs at least 3 strictly increasing points")
         if not np.all(np.isfinite(values)):
-            raise ValueError("the value function has NaN or inf entries")
+            raise FilterInputError("the value function has NaN or inf entries")
         self.system, self.axes, self.values, self.eps = system, axes, values, float(eps)
         self.lo = np.array([a[0] for a in axes])
         self.hi = np.array([a[-1] for a in axes])
@@ -114,7 +114,7 @@ def braking_value(x: np.ndarray, L: float = 5.0, V: float = 5.0, a: float = 1.0)
 def braking_value_grid(system, points: int = 241) -> tuple[list[np.ndarray], np.ndarray]:
     """Return (axes, values) of ``braking_value`` on a grid over the double integrator's X."""
     if system.n != 2 or system.m != 1:
-        raise ValueError("the braking value is for the double integrator (2 states, 1 input)")
+        raise FilterInputError("the braking value is for the double integrator (2 states, 1 input)")
     lo, hi = system.safe_set_bounds()
     a = float(system.inputs.hi[0])
     axes = [np.linspace(system.lo[i], system.hi[i], points) for i in range(2)]

@@ -11,7 +11,7 @@ from __future__ import annotations
 import casadi as ca
 import numpy as np
 
-from pcbf_verify.errors import InputError
+from pcbf_verify.filters.base import FilterInputError
 
 
 def _is_neural(barrier) -> bool:
@@ -21,11 +21,11 @@ def _is_neural(barrier) -> bool:
 def value_and_gradient(barrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
     """Return h_theta (N,), grad h_theta (N, n) and the system values {f, g, h, grad_h} at x (N, n)."""
     if not (_is_neural(barrier) or hasattr(barrier, "program")) or not hasattr(barrier, "system"):
-        raise InputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
+        raise FilterInputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
     system = barrier.system
     x = np.asarray(x, dtype=float).reshape(-1, system.n)
     if not np.all(np.isfinite(x)):
-        raise InputError("state contains NaN or inf; the filter needs finite states")
+        raise FilterInputError("state contains NaN or inf; the filter needs finite states")
     ev = system.evaluate(x)
     if _is_neural(barrier):
         import torch
@@ -38,7 +38,7 @@ def value_and_gradient(barrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, 
 
         h, grad = evaluate_numpy(barrier.program, x)
         return h[:, 0, 0], grad[:, :, 0], ev
-    raise InputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
+    raise FilterInputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
 
 
 def lie_derivatives(barrier, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -57,7 +57,7 @@ def _activation_sx(name: str, z):
         return ca.fmax(z, 0) + ca.log1p(ca.exp(-ca.fabs(z)))
     if name == "silu":
         return z / (1 + ca.exp(-z))
-    raise InputError(f"activation '{name}' has no CasADi rebuild (supported: tanh, softplus, silu)")
+    raise FilterInputError(f"activation '{name}' has no CasADi rebuild (supported: tanh, softplus, silu)")
 
 
 def barrier_expression(barrier, x: ca.SX | None = None) -> ca.SX:
@@ -83,7 +83,7 @@ def barrier_expression(barrier, x: ca.SX | None = None) -> ca.SX:
     elif hasattr(barrier, "expression"):
         expr = barrier.expression
     else:
-        raise InputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
+        raise FilterInputError(f"{type(barrier).__name__} is not a barrier (need NeuralBarrier or AnalyticBarrier)")
     if x is not None:
         expr = ca.substitute(expr, system.x, x)
     return expr
@@ -132,7 +132,7 @@ class LieEvaluator:
         if len(x) > self.small:
             return lie_derivatives(self.barrier, x)
         if not np.all(np.isfinite(x)):
-            raise InputError("state contains NaN or inf; the filter needs finite states")
+            raise FilterInputError("state contains NaN or inf; the filter needs finite states")
         m = self.barrier.system.m
         h, lf, lg = np.empty(len(x)), np.empty(len(x)), np.empty((len(x), m))
         for i, xi in enumerate(x):

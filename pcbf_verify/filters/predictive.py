@@ -18,7 +18,7 @@ import time
 import casadi as ca
 import numpy as np
 
-from pcbf_verify.filters.base import FilterResult, as_batch
+from pcbf_verify.filters.base import FilterInputError, FilterResult, as_batch
 from pcbf_verify.filters.cbf_qp import CBFQP
 from pcbf_verify.filters.lie import barrier_function
 
@@ -58,7 +58,7 @@ class PredictiveFilter:
         feas_tol: float = 1e-6,
     ):
         if horizon < 1 or dt <= 0:
-            raise ValueError("the predictive filter needs horizon >= 1 and dt > 0")
+            raise FilterInputError("the predictive filter needs horizon >= 1 and dt > 0")
         self.barrier = barrier
         self.system = system = barrier.system
         self.horizon, self.dt, self.feas_tol = int(horizon), float(dt), float(feas_tol)

@@ -26,13 +26,14 @@ from typing import Callable
 
 import numpy as np
 
+from pcbf_verify.filters.base import FilterInputError
 from pcbf_verify.filters.lie import value_and_gradient
 
 
 def inflated_level(gamma: float, d_bar: float, margin: float = 0.0) -> float:
     """Return the level l = min(0, (margin - d_bar)/gamma) whose superlevel set the disturbed loop keeps."""
     if gamma <= 0 or d_bar < 0:
-        raise ValueError("need gamma > 0 and d_bar >= 0")
+        raise FilterInputError("need gamma > 0 and d_bar >= 0")
     return min(0.0, (margin - d_bar) / gamma)
 
 
@@ -124,7 +125,7 @@ def random_disturbance(system, count: int, t_final: float, d_max: float, hold: f
 
     def d(t: float, x: np.ndarray) -> np.ndarray:
         if len(x) != count:
-            raise ValueError(f"the disturbance was drawn for {count} trajectories, got {len(x)}")
+            raise FilterInputError(f"the disturbance was drawn for {count} trajectories, got {len(x)}")
         return w[:, min(int(np.floor(t / hold + 1e-12)), segments - 1), :]
 
     return d
@@ -146,7 +147,7 @@ def simulate_disturbed(
     elif kind == "random":
         d = random_disturbance(system, len(np.atleast_2d(x0)), t_final, d_max, seed=seed)
     else:
-        raise ValueError(f"unknown disturbance kind '{kind}' (worst, random)")
+        raise FilterInputError(f"unknown disturbance kind '{kind}' (worst, random)")
     result = simulate(system, filt, u_des, x0, t_final, dt=dt, disturbance=d, safety=barrier,
                       name=name or f"{getattr(filt, 'name', 'filter')}+{kind}")
     d_bar = disturbance_bound(barrier, d_max, result.x.reshape(-1, system.n))

@@ -25,9 +25,8 @@ from typing import Callable
 
 import numpy as np
 
-from pcbf_verify.filters.base import clip_to_box
+from pcbf_verify.filters.base import FilterInputError, clip_to_box
 from pcbf_verify.filters.lie import value_and_gradient
-
 
 # --- desired inputs -------------------------------------------------------------
 
@@ -39,7 +38,7 @@ class BangBang:
         self.system = system
         if levels is None:
             if not system.inputs.is_box:
-                raise ValueError("default bang-bang levels need a box U; pass levels")
+                raise FilterInputError("default bang-bang levels need a box U; pass levels")
             hi, lo = system.inputs.hi, system.inputs.lo
             levels = [hi, lo, hi]
         self.levels = [np.broadcast_to(np.asarray(v, dtype=float), (system.m,)) for v in levels]
@@ -59,7 +58,7 @@ def lecture_reference(system) -> BangBang:
     """Return the lecture's u_des for pendulum_lqr: +3, -3, +3 on 2 s each, then m l^2(-(g/l) sin x1 - [1.5 1.5] x)."""
     p = system.params
     if not {"mass", "length", "gravity"} <= set(p):
-        raise ValueError("the lecture's u_des needs a pendulum with mass, length and gravity parameters")
+        raise FilterInputError("the lecture's u_des needs a pendulum with mass, length and gravity parameters")
     u_max = float(system.inputs.hi[0])
     ml2, gl = p["mass"] * p["length"] ** 2, p["gravity"] / p["length"]
 
@@ -81,7 +80,7 @@ class RandomVertices:
 
     def __call__(self, t: float, x: np.ndarray) -> np.ndarray:
         if len(x) != len(self.table):
-            raise ValueError(f"RandomVertices was drawn for {len(self.table)} trajectories, got {len(x)}")
+            raise FilterInputError(f"RandomVertices was drawn for {len(self.table)} trajectories, got {len(x)}")
         k = min(int(np.floor(t / self.hold + 1e-12)), self.table.shape[1] - 1)
         return self.table[:, k, :]
 
@@ -105,7 +104,7 @@ def sample_in_set(
         have += len(keep)
         if have >= count:
             return np.vstack(found)[:count]
-    raise ValueError(f"rejection sampling found only {have} of {count} points in the set (is it empty?)")
+    raise FilterInputError(f"rejection sampling found only {have} of {count} points in the set (is it empty?)")
 
 
 # --- integration ---------------------------------------------------------------
@@ -202,12 +201,13 @@ def simulate(
     """
     x0 = np.atleast_2d(np.asarray(x0, dtype=float))
     if x0.shape[1] != system.n or not np.all(np.isfinite(x0)):
-        raise ValueError(f"initial states must be finite with {system.n} columns")
+        raise FilterInputError(f"initial states must be finite with {system.n} columns")
     if dt <= 0 or t_final <= 0 or substeps < 1:
-        raise ValueError("simulate needs dt > 0, t_final > 0 and substeps >= 1")
+        raise FilterInputError("simulate needs dt > 0, t_final > 0 and substeps >= 1")
     period = getattr(filt, "dt", None)
     if period is not None and abs(period - dt) > 1e-12 * max(1.0, dt):
-        raise ValueError(f"'{getattr(filt, 'name', 'filter')}' plans with dt = {period}; simulate it with dt = {period}, not {dt}")
+        who = getattr(filt, "name", "filter")
+        raise FilterInputError(f"'{who}' plans with dt = {period}; simulate it with dt = {period}, not {dt}")
     safety = safety if safety is not None else getattr(filt, "barrier", None)
     if hasattr(filt, "reset"):
         filt.reset()
