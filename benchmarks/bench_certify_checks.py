@@ -24,13 +24,16 @@ from certify.grid import FastEvaluator, grid_check  # noqa: E402
 from pcbf_verify import NeuralBarrier, get_system  # noqa: E402
 
 
-def _best_of(fn, repeats: int) -> float:
-    """The fastest of ``repeats`` wall-clock runs of fn, in seconds."""
+def _best_of(fn, repeats: int) -> tuple[float, float]:
+    """The fastest of ``repeats`` runs of fn: (wall seconds, CPU seconds of this process).
+
+    CPU seconds stay meaningful on a machine shared with other jobs, where wall time is not.
+    """
     times = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
+        times.append((time.perf_counter() - t0, time.process_time() - c0))
     return min(times)
 
 
@@ -40,6 +43,7 @@ def main(argv: list[str] | None = None) -> dict:
     parser.add_argument("--points", type=int, default=1_000_000)
     parser.add_argument("--starts", type=int, default=100)
     parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--systems", default="double_integrator,pendulum_lqr,quadrotor")
     parser.add_argument("--out", type=Path)
     args = parser.parse_args(argv)
 
@@ -49,18 +53,21 @@ def main(argv: list[str] | None = None) -> dict:
                     "load_average": list(os.getloadavg()) if hasattr(os, "getloadavg") else None},
         "cases": [],
     }
-    for name, hidden in [("double_integrator", (32, 32)), ("pendulum_lqr", (32, 32)), ("quadrotor", (32, 32))]:
+    parser_systems = args.systems.split(",")
+    for name, hidden in [(s, (32, 32)) for s in parser_systems]:
         system = get_system(name)
         barrier = NeuralBarrier(system, hidden=hidden)
         x = system.sample_box(np.random.default_rng(0), args.points)
         case = {"system": name, "hidden": list(hidden), "points": args.points}
         for threads in (1, 2):
             ev = FastEvaluator(barrier, threads=threads)
-            seconds = _best_of(lambda ev=ev: ev.evaluate(x, keep=("h_theta",)), args.repeats)
+            seconds, cpu = _best_of(lambda ev=ev, x=x: ev.evaluate(x, keep=("h_theta",)), args.repeats)
             case[f"grid_evals_per_s_{threads}_threads"] = args.points / seconds
+            case[f"grid_evals_per_cpu_s_{threads}_threads"] = args.points / cpu
         n_torch = min(args.points, 200_000)
-        seconds = _best_of(lambda: barrier.evaluate(x[:n_torch]), 1)
-        case["torch_autograd_evals_per_s"] = n_torch / seconds
+        seconds, cpu = _best_of(lambda b=barrier, xs=x[:n_torch]: b.evaluate(xs), 1)
+        case["torch_evaluate_evals_per_s"] = n_torch / seconds
+        case["torch_evaluate_evals_per_cpu_s"] = n_torch / cpu
         if system.n == 2:
             t0 = time.perf_counter()
             grid = grid_check(barrier, resolution=int(round(np.sqrt(args.points))))

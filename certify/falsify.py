@@ -74,7 +74,7 @@ def get_solver(barrier: Barrier, max_iter: int = 200) -> FalsifySolver:
     return _SOLVERS[key]
 
 
-def sample_c(barrier: Barrier, rng: np.random.Generator, count: int, max_draws: int = 2_000_000) -> np.ndarray:
+def sample_c(barrier: Barrier, rng: np.random.Generator, count: int, max_draws: int = 400_000) -> np.ndarray:
     """Up to ``count`` uniform points of C by rejection from a box that holds C."""
     system = barrier.system
     lo, hi = sampling_box(barrier)

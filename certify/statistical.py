@@ -36,7 +36,8 @@ def statistical_check(
     lo, hi = sampling_box(barrier)
     rng = np.random.default_rng(seed)
     evaluator = FastEvaluator(barrier)
-    max_draws = int(max_draws or 1000 * samples)
+    # A thin C needs many draws per sample; past the cap the check says so instead of running for hours.
+    max_draws = int(max_draws or min(1000 * samples, 20_000_000))
     drawn, accepted, violations, non_finite = 0, 0, 0, 0
     worst_c, worst_x = math.inf, None
     bad: list[np.ndarray] = []

@@ -10,6 +10,7 @@ import casadi as ca
 import numpy as np
 import pytest
 import scipy.linalg
+import scipy.special
 
 from certify.report import certificate_errors
 from certify.results import CheckResult, Counterexample
@@ -254,3 +255,20 @@ def test_bad_options_are_input_errors():
         certify_barrier(_unit_disc(), CertifyOptions(margin=-1.0))
     with pytest.raises(InputError, match="beta"):
         certify_barrier(_unit_disc(), CertifyOptions(beta=1.5))
+
+
+def test_statistical_check_states_no_bound_when_short_of_samples():
+    system = _ball_system()
+    barrier = AnalyticBarrier(system, 1e-4 - ca.sumsqr(system.x))  # a ball of radius 0.01: almost never hit
+    result = statistical_check(barrier, samples=100, max_draws=8192)
+    assert result.status == "inconclusive" and result.figures["violation_bound"] is None
+    assert result.figures["samples"] < 100
+
+
+def test_pac_bound_matches_its_closed_form():
+    system = _ball_system()
+    result = statistical_check(AnalyticBarrier(system, system.h), samples=3000, beta=1e-3, seed=4)
+    assert result.status == "passed" and result.figures["samples"] == 3000
+    assert result.figures["violation_bound"] == pytest.approx(np.log(1e3) / 3000)
+    # Rejection from X = [-1.5, 1.5]^5 accepts vol(unit 5-ball) / vol(X) of the draws.
+    assert result.figures["acceptance"] == pytest.approx(np.pi**2.5 / scipy.special.gamma(3.5) / 3.0**5, rel=0.1)
