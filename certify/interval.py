@@ -551,18 +551,24 @@ def _linear(X: Interval, W: np.ndarray, b: np.ndarray | None = None) -> Interval
     d = W.shape[1]
     g = (d + 8) * 2 * _U
     absW = np.abs(W)
+    shape = np.broadcast_shapes(X.lo.shape, X.hi.shape)
+    out_shape = shape[:-1] + (W.shape[0],)
     with np.errstate(invalid="ignore", over="ignore"):
-        c = 0.5 * (X.lo + X.hi)
-        r = np.maximum(up(X.hi - c), up(c - X.lo))
-        mid = c @ W.T
-        mag = np.abs(c) @ absW.T
+        # 2-D operands: numpy would loop over the leading axes of an N-D matmul in small GEMMs.
+        xl = np.broadcast_to(X.lo, shape).reshape(-1, d)
+        xh = np.broadcast_to(X.hi, shape).reshape(-1, d)
+        c = 0.5 * (xl + xh)
+        r = np.maximum(up(xh - c), up(c - xl))
+        mid = (c @ W.T).reshape(out_shape)
+        both = np.concatenate([np.abs(c), r]) @ absW.T
+        mag, rprod = both[: len(c)].reshape(out_shape), both[len(c) :].reshape(out_shape)
         if b is not None:
             mid = mid + b
             mag = mag + np.abs(b)
         # |fl(W c + b) - (W c + b)| <= gamma_{d+1} (|W||c| + |b|); the radius product is
         # rounded too, and so are mid -+ rad (error <= u (|mid| + rad) <= u (mag + rad)(1 + g)):
         # g = (d + 8) 2u covers all of them with room, so no extra rounding step is needed.
-        rad = (r @ absW.T + g * mag) * (1 + g) + (d + 2) * _TINY
+        rad = (rprod + g * mag) * (1 + g) + (d + 2) * _TINY
         return Interval(mid - rad, mid + rad)
 
 
