@@ -349,7 +349,7 @@ def certify_barrier(
             )
             checks.append(proof)
             proof_ran = proof.status != "skipped"
-            if proof.status != "failed":
+            if proof.status in ("passed", "inconclusive"):  # the edge half is worth knowing even before the proof closes
                 edge = _run(
                     "edge",
                     lambda: prove_edge(barrier, level=0.0, max_boxes=int(options.proof_max_boxes), max_seconds=float(options.proof_max_seconds)),
