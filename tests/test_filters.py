@@ -105,10 +105,19 @@ def test_cbf_qp_is_dpp(pend_barrier):
     assert {p.name() for p in f.problem.parameters()} == {"u_ref", "Lg_h", "Lf_h_plus_alpha"}
 
 
-@pytest.mark.parametrize("which", ["pend", "dint", "neural"])
+@pytest.mark.parametrize("which", ["pend", "dint", "neural", "polytope"])
 def test_closed_form_equals_clarabel(which, pend, dint, pend_barrier, dint_quad):
     if which == "pend":
         b = pend_barrier
+    elif which == "polytope":
+        # An asymmetric U given as half-spaces 2u <= 4, -u <= 1 (not flagged as a box): [-1, 2].
+        from dataclasses import replace
+
+        from pcbf_verify.systems import InputPolytope
+
+        sys_p = replace(dint, inputs=InputPolytope.from_halfspaces([[2.0], [-1.0]], [4.0, 1.0]))
+        assert not sys_p.inputs.is_box
+        b = quadratic_barrier(sys_p, np.array([[-0.3, -0.8]])).barrier(gamma=0.7)
     elif which == "dint":
         b = dint_quad.barrier(gamma=0.5)
     else:
@@ -117,7 +126,7 @@ def test_closed_form_equals_clarabel(which, pend, dint, pend_barrier, dint_quad)
     system = b.system
     rng = np.random.default_rng(0)
     x = system.sample_box(rng, 150)
-    u_ref = rng.uniform(-3, 3, (150, 1)) * system.inputs.hi
+    u_ref = rng.uniform(-3, 3, (150, 1)) * np.abs(system.inputs.vertices).max()
     cf = CBFQP(b, method="closed_form")(x, u_ref)
     for backend in ("cvxpy", "clarabel"):
         qp = CBFQP(b, method="qp", qp_backend=backend)(x, u_ref)
@@ -131,7 +140,7 @@ def test_closed_form_equals_clarabel(which, pend, dint, pend_barrier, dint_quad)
     ok = cf.mode != "infeasible"
     assert ok.sum() > 10 and (~ok).sum() > 0
     assert np.all(a[ok] + lg[ok, 0] * cf.u[ok, 0] >= -1e-9 * (1 + np.abs(a[ok])))
-    assert np.all(np.abs(cf.u) <= system.inputs.hi[0] + 1e-12)
+    assert system.inputs.contains(cf.u, tol=1e-12).all()
 
 
 def test_infeasible_is_reported_not_hidden(dint):
@@ -262,6 +271,19 @@ def test_predictive_filter_stays_in_S_and_ends_in_C(pend, pend_barrier):
     assert len(f.terminal_h_theta) == r.x.shape[0] * r.x.shape[1] - r.x.shape[0]
     # It is less restrictive than the CBF-QP: it leaves C (only the plan's end must be in C).
     assert r.figures["left_C"] > 0
+
+
+def test_predictive_filter_with_a_neural_terminal_set(pend):
+    # Zero output layer: MLP = 0, so h_theta = h and C = S; the SX rebuild runs inside Opti.
+    nb = NeuralBarrier(pend, hidden=(8,))
+    with torch.no_grad():
+        nb.mlp.layers[-1].weight.zero_()
+        nb.mlp.layers[-1].bias.zero_()
+    f = PredictiveFilter(nb, horizon=5, dt=0.05)
+    res = f(np.array([[0.05, 0.1]]), np.array([[0.5]]))
+    assert res.feasible[0] and res.mode[0] in ("nominal", "active")
+    assert res.u[0, 0] == pytest.approx(0.5, abs=1e-6)  # the safe u_des passes
+    assert f.terminal_h_theta[-1] >= -f.feas_tol
 
 
 def test_predictive_falls_back_and_says_so(pend, pend_barrier):
