@@ -313,3 +313,18 @@ def test_proved_margin_is_tight_against_a_dense_grid(make):
     assert prove(barrier, margin=grid_min - 0.005).status == "passed"
     res = prove(barrier, margin=grid_min + 0.002)
     assert res.status == "failed" and res.counterexamples[0].c < grid_min + 0.002
+
+
+def test_level_selects_the_set():
+    """h_theta = h on the double integrator is refuted at level 0 but proved at level 0.9.
+
+    Proof for level 0.9: the soft-min h is below every normalized face (5 -+ p)/5, (5 -+ v)/5,
+    so h >= 0.9 gives |p|, |v| <= 0.5; grad h is a convex combination of the faces' gradients,
+    so |dh/dp| <= 1/5 and |grad h . f| = |dh/dp v| <= 0.1, hence c >= gamma h - 0.1 >= 0.8.
+    """
+    system = get_system("double_integrator")
+    barrier = AnalyticBarrier(system, system.h)
+    assert prove(barrier, level=0.0, max_seconds=30).status == "failed"
+    res = prove(barrier, level=0.9, margin=0.7)
+    assert res.status == "passed", res.summary
+    assert res.figures["c_lower_bound"] >= 0.7
