@@ -303,7 +303,8 @@ def grid_check(
     figures["rechecked"] = len(counterexamples)
     if counterexamples:
         status = "failed"
-        summary = f"{n_viol} of {n_in_c} points of C violate c >= {margin:g} ({len(clusters)} clusters); worst c = {figures['min_margin']:.4g}"
+        where = f" ({len(clusters)} clusters)" if axes is not None else ""
+        summary = f"{n_viol} of {n_in_c} points of C violate c >= {margin:g}{where}; worst c = {figures['min_margin']:.4g}"
     elif n_viol:
         status = "inconclusive"
         summary = f"{n_viol} grid points flagged but none confirmed by the re-check"
