@@ -328,3 +328,18 @@ def test_level_selects_the_set():
     res = prove(barrier, level=0.9, margin=0.7)
     assert res.status == "passed", res.summary
     assert res.figures["c_lower_bound"] >= 0.7
+
+
+def test_margin_attained_exactly_is_inconclusive():
+    """At margin m = min_C c, attained at the origin (c(0) = gamma rho exactly), nothing can be shown.
+
+    The claim c >= m holds but no box around the origin has lb(c) >= m, and no point has c < m:
+    the honest answer is inconclusive, with the undecided boxes around the origin.
+    """
+    _, barrier, _, rho = _double_integrator_barrier()
+    assert barrier.condition(np.zeros((1, 2)))[0] == rho
+    res = prove(barrier, margin=rho, max_boxes=6000)
+    assert res.status == "inconclusive", res.summary
+    und = res.artifacts["undecided"]
+    assert np.any(np.all((und[:, 0] <= 0) & (0 <= und[:, 1]), axis=1))
+    assert not res.counterexamples
