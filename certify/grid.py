@@ -304,7 +304,7 @@ def grid_check(
     if counterexamples:
         status = "failed"
         where = f" ({len(clusters)} clusters)" if axes is not None else ""
-        summary = f"{n_viol} of {n_in_c} points of C violate c >= {margin:g}{where}; worst c = {figures['min_margin']:.4g}"
+        summary = f"{n_viol} of {n_in_c} points of C violate c >= {margin:g}{where}; worst re-checked c = {min(ce.c for ce in counterexamples):.4g}"
     elif n_viol:
         status = "inconclusive"
         summary = f"{n_viol} grid points flagged but none confirmed by the re-check"
