@@ -330,6 +330,18 @@ def test_robust_inflated_set_under_worst_case_disturbance(pend, pend_barrier):
     assert r.figures["left_S"] == 0.0
 
 
+def test_closed_loop_experiment_passes_a_valid_and_fails_an_invalid_barrier(dint, dint_quad):
+    from pcbf_verify.filters import closed_loop_experiment
+
+    rows, runs = closed_loop_experiment(dint_quad.barrier(gamma=0.5), count=3, t_final=8.0, dt=0.05)
+    assert [r["passed"] for r in rows] == [True, None, True, None]
+    assert rows[1]["left_C"] == 1.0  # the bang-bang baseline leaves C
+    # h = 1 - (p/4)^2 ignores braking: the QP goes infeasible and the trajectory leaves C.
+    bad = AnalyticBarrier(dint, 1 - (dint.x[0] / 4) ** 2 - (dint.x[1] / 4) ** 2 + 0.5)
+    rows, _ = closed_loop_experiment(bad, count=3, t_final=8.0, dt=0.05)
+    assert rows[0]["passed"] is False
+
+
 def test_closed_loop_figure_is_written(tmp_path, dint, dint_quad):
     b = dint_quad.barrier(gamma=0.5)
     x0 = sample_in_set(dint, b.h, 3, np.random.default_rng(0))

@@ -342,3 +342,43 @@ def _summarize(result: SimulationResult, system, safety, err, dt, disturbance) -
         "steps_not_feasible": int(np.sum(~result.feasible)),
         "modes": {str(k): int(v) for k, v in zip(modes, counts)},
     }
+
+
+def closed_loop_experiment(
+    barrier, count: int = 8, t_final: float | None = None, dt: float = 0.01, seed: int = 0, hold: float = 0.5
+) -> tuple[list[dict], list[SimulationResult]]:
+    """Run the standard closed-loop check of a barrier; return the comparison rows and the runs.
+
+    Initial states are uniform in C.  Desired inputs: the lecture's u_des for
+    pendulum systems (else bang-bang between the box corners) and random vertices.
+    Filters: the CBF-QP (closed form for one input, direct Clarabel otherwise) and the
+    unfiltered baseline.  The barrier passes when no CBF-QP trajectory leaves C.
+    """
+    from pcbf_verify.filters.base import Unfiltered
+    from pcbf_verify.filters.cbf_qp import CBFQP
+
+    system = barrier.system
+    rng = np.random.default_rng(seed)
+    try:
+        x0 = sample_in_set(system, barrier.h, count, rng)
+    except FilterInputError:
+        raise FilterInputError("the barrier's set C looks empty: rejection sampling found no initial state") from None
+    try:
+        reference, name = lecture_reference(system), "lecture"
+        t_final = 8.0 if t_final is None else t_final
+    except FilterInputError:
+        reference, name = BangBang(system), "bang-bang"
+        t_final = 6.0 if t_final is None else t_final
+    random_ref = RandomVertices(system, count, t_final, hold=hold, seed=seed)
+    qp = CBFQP(barrier, qp_backend="clarabel")
+    runs = []
+    for ref, ref_name in ((reference, name), (random_ref, "random")):
+        runs.append(simulate(system, qp, ref, x0, t_final, dt=dt, name=f"cbf_qp/{ref_name}"))
+        runs.append(simulate(system, Unfiltered(system), ref, x0, t_final, dt=dt, safety=barrier,
+                             name=f"unfiltered/{ref_name}"))
+    rows = [r.row() for r in runs]
+    for row, r in zip(rows, runs):
+        row["tolerance_C"] = r.figures["tolerance_C"]
+        row["integration_error"] = r.figures["integration_error_sum_max"]
+        row["passed"] = None if row["filter"].startswith("unfiltered") else row["left_C"] == 0.0
+    return rows, runs
