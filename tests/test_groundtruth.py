@@ -379,3 +379,25 @@ def test_hj_three_dimensional_kernel():
     # The analytic kernel of the same 3-D system agrees much better (no dissipation).
     exact = analytic_ground_truth(system, (61, 61, 25))
     assert exact.area() == pytest.approx(system.kernel_area, rel=1e-2)
+
+
+def test_draw_kernel_beside_a_set(tmp_path, analytic_di):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    X, Y, V = gtm.kernel_slice(analytic_di)
+    assert X.shape == V.shape == (241, 241)
+    fig, ax = plt.subplots()
+    contour = gtm.draw_kernel(ax, analytic_di)
+    # The drawn boundary lies on the analytic kernel's boundary: p = +-(5 - v^2/2) or p = +-5.
+    vertices = np.concatenate([path.vertices for path in contour.get_paths() if len(path.vertices)])
+    p, v = vertices[:, 0], vertices[:, 1]
+    on_curve = np.minimum(np.abs(np.abs(p) - 5.0), np.abs(np.sign(v) * p - (5 - v**2 / 2)))
+    assert np.max(on_curve) < 0.05
+    ax.legend()
+    fig.savefig(tmp_path / "k.png")
+    plt.close(fig)
+    with pytest.raises(InputError):
+        gtm.kernel_slice(analytic_di, dims=(0, 0))
