@@ -93,7 +93,11 @@ def test_quadratic_barrier_is_valid_on_a_grid(which, pend, dint, pend_lqr, dint_
     assert ev["h"][inside].min() >= 0  # C inside S = {h >= 0}
     assert system.in_kernel(X[inside]).all()  # a valid C lies in the analytic viability kernel
     # The saturated LQR is unsaturated (admissible) on C: |K x| <= u_max.
-    assert np.abs(X[inside] @ qb.K.T).max() <= system.inputs.hi[0] + 1e-9
+    xc = X[inside]
+    assert np.abs(xc @ qb.K.T).max() <= system.inputs.hi[0] + 1e-9
+    # ... and the nonlinearity is dominated: x'Px decreases under u = K x on all of C.
+    vdot = 2 * np.einsum("ni,ij,nj->n", xc, qb.P, system.dynamics(xc, xc @ qb.K.T))
+    assert np.all(vdot <= 1e-12)
 
 
 # --- CBF-QP -------------------------------------------------------------------------
