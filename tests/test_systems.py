@@ -497,3 +497,20 @@ def test_graph_walker_sparse_outputs_and_all_ops():
     for k in range(len(pts)):
         for out, value in zip(fn(pts[k]), got):
             np.testing.assert_allclose(value[k], np.asarray(ca.densify(out)), rtol=1e-13, atol=1e-14)
+
+
+def test_system_validation_refuses_unsound_boxes():
+    import dataclasses
+
+    base = get_system("inverted_pendulum")
+    assert dataclasses.replace(base, periodic=(True, False)).periodic == (True, False)  # one full turn: fine
+    # A periodic state whose box is not one turn would let C leave X unchecked through its faces.
+    with pytest.raises(ValueError, match="width 2 pi"):
+        dataclasses.replace(get_system("double_integrator"), periodic=(True, False))
+    with pytest.raises(ValueError, match="finite lo < hi"):
+        dataclasses.replace(base, state_lo=(float("nan"), -1.0))
+    with pytest.raises(ValueError, match="finite lo < hi"):
+        dataclasses.replace(base, state_hi=(math.pi, float("inf")))
+    for lo, hi in [([0.0], [0.0]), ([float("nan")], [1.0]), ([-float("inf")], [1.0]), ([0.0, 0.0], [1.0])]:
+        with pytest.raises(ValueError, match="input box"):
+            InputPolytope.box(lo, hi)

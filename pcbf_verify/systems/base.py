@@ -28,8 +28,8 @@ class InputPolytope:
     def box(cls, lo, hi) -> "InputPolytope":
         lo = np.atleast_1d(np.asarray(lo, dtype=float))
         hi = np.atleast_1d(np.asarray(hi, dtype=float))
-        if lo.shape != hi.shape or np.any(lo >= hi):
-            raise ValueError("input box needs lo < hi componentwise")
+        if lo.shape != hi.shape or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))) or np.any(lo >= hi):
+            raise ValueError("input box needs finite lo < hi componentwise")
         m = lo.size
         vertices = np.array(list(itertools.product(*zip(lo, hi))), dtype=float)
         A = np.vstack([np.eye(m), -np.eye(m)])
@@ -181,14 +181,19 @@ class ControlAffineSystem:
             raise ValueError("h must be a scalar expression")
         if len(self.state_lo) != n or len(self.state_hi) != n:
             raise ValueError("state box must have one bound per state")
-        if any(a >= b for a, b in zip(self.state_lo, self.state_hi)):
-            raise ValueError("state box needs lo < hi")
+        if not all(np.isfinite(a) and np.isfinite(b) and a < b for a, b in zip(self.state_lo, self.state_hi)):
+            raise ValueError("state box needs finite lo < hi")
         if len(self.state_names) != n or len(self.input_names) != m:
             raise ValueError("one name per state and per input")
         if not self.periodic:
             object.__setattr__(self, "periodic", (False,) * n)
         if len(self.periodic) != n:
             raise ValueError("periodic needs one flag per state")
+        for i, p in enumerate(self.periodic):
+            # The edge rule is skipped along periodic states, which is sound only if X
+            # spans exactly one turn there (its two faces are the same points).
+            if p and abs((self.state_hi[i] - self.state_lo[i]) - 2 * np.pi) > 1e-9:
+                raise ValueError(f"periodic state {i} needs a box of width 2 pi, got [{self.state_lo[i]}, {self.state_hi[i]}]")
         object.__setattr__(self, "state_lo", tuple(float(v) for v in self.state_lo))
         object.__setattr__(self, "state_hi", tuple(float(v) for v in self.state_hi))
         if not self.reference:
