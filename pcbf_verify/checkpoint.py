@@ -60,6 +60,8 @@ def model_payload(barrier: NeuralBarrier, training: dict, history: dict, extra: 
         "history": _plain(history),
     }
     for key, value in (extra or {}).items():
+        if key in REQUIRED_KEYS:
+            raise ValueError(f"extra key {key!r} would overwrite a required model file key")
         payload[key] = _plain(value)
     return payload
 

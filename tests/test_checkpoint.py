@@ -360,3 +360,8 @@ def test_user_module_reference_is_not_imported_without_trust(tmp_path, payload, 
     # Trusting a different reference does not trust this one.
     refused(path, "user system", system="examples.user_systems:damped_cart")
     assert not marker.exists()
+
+
+def test_extra_cannot_overwrite_required_keys(barrier):
+    with pytest.raises(ValueError, match="overwrite"):
+        model_payload(barrier, TRAINING, HISTORY, extra={"state_dict": {}})
