@@ -183,3 +183,17 @@ def test_rejects_unknown_or_non_smooth_activation():
 def test_alpha_refuses_bad_gamma(gamma):
     with pytest.raises(ValueError, match="gamma"):
         Alpha(gamma=gamma)
+
+
+def test_evaluate_in_chunks_equals_one_batch():
+    system = get_system("inverted_pendulum")
+    barrier = make_barrier(system)
+    x = system.sample_box(np.random.default_rng(6), 103)
+    whole = barrier.evaluate(x)
+    pieces = barrier.evaluate(x, chunk=10)
+    for key in ("h_theta", "h", "c_v", "c"):
+        np.testing.assert_array_equal(pieces[key], whole[key])
+    # condition_torch (the training path) gives the same c as the numpy API.
+    c, h_theta = barrier.condition_torch(torch.as_tensor(x), barrier.system_values(x))
+    np.testing.assert_allclose(c.detach().numpy(), whole["c"], rtol=1e-13, atol=1e-13)
+    np.testing.assert_allclose(h_theta.detach().numpy(), whole["h_theta"], rtol=1e-13, atol=1e-13)
