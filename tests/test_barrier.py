@@ -192,7 +192,8 @@ def test_evaluate_in_chunks_equals_one_batch():
     whole = barrier.evaluate(x)
     pieces = barrier.evaluate(x, chunk=10)
     for key in ("h_theta", "h", "c_v", "c"):
-        np.testing.assert_array_equal(pieces[key], whole[key])
+        # BLAS may round a matrix product differently for other batch sizes: ulps, nothing more.
+        np.testing.assert_allclose(pieces[key], whole[key], rtol=1e-14, atol=1e-14)
     # condition_torch (the training path) gives the same c as the numpy API.
     c, h_theta = barrier.condition_torch(torch.as_tensor(x), barrier.system_values(x))
     np.testing.assert_allclose(c.detach().numpy(), whole["c"], rtol=1e-13, atol=1e-13)
