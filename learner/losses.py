@@ -13,16 +13,22 @@ def volume_loss(barrier: NeuralBarrier, x: torch.Tensor) -> torch.Tensor:
 
 
 def feasibility_terms(
-    barrier: NeuralBarrier, x: torch.Tensor, values: dict, margin: float, band: float = 0.0
+    barrier: NeuralBarrier, x: torch.Tensor, values: dict, margin: float, band: float = 0.0, exit_weight: float = 0.0
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Per-point hinge max(0, margin - c(x)), the mask of points counted, and c.
+    """Per-point feasibility loss, the mask of points counted, and c.
 
-    Points count when h_theta >= -band: a thin band outside C keeps the condition
-    valid on a neighbourhood of C, which the interval proof needs at the boundary.
+    The loss is max(0, margin - c(x)) on points with h_theta >= -band, plus, with
+    ``exit_weight``, w * max(0, h_theta + band) at the violating ones.  A violating
+    point is fixed either by raising c or by leaving C; the second term pushes on
+    h_theta directly, so the boundary of C moves in where the condition fails instead
+    of waiting for the hinge alone to reshape the gradient field.
     """
     c, h_theta = barrier.condition_torch(x, values, create_graph=True)
     counted = (h_theta >= -band).detach()
+    violating = (counted & (c < margin)).detach()
     hinge = torch.relu(margin - c) * counted
+    if exit_weight > 0:
+        hinge = hinge + exit_weight * torch.relu(h_theta + band) * violating
     return hinge, counted, c
 
 

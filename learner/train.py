@@ -41,7 +41,8 @@ class TrainConfig:
     activation: str = "tanh"
     gamma: float = 1.0
     margin: float = 0.02  # training margin m_train > the certified margin, so the proof has slack
-    band: float = 0.02  # the condition is trained on {h_theta >= -band}
+    band: float = 0.0  # the condition is trained on {h_theta >= -band}
+    exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
     lr: float = 3e-3
     lambda_feas: float = 10.0
     lambda_vol: float = 1.0
@@ -175,7 +176,7 @@ class Trainer:
         else:
             loss_vol = volume_loss(self.barrier, x_s)
         x_f, v_f = self._feasibility_batch(x_s, v_s)
-        hinge, counted, c = feasibility_terms(self.barrier, x_f, v_f, cfg.margin, cfg.band)
+        hinge, counted, c = feasibility_terms(self.barrier, x_f, v_f, cfg.margin, cfg.band, cfg.exit_weight)
         loss_feas = hinge.sum() / max(int(counted.sum()), 1)
         stats = {
             "volume_fraction": float(inside.double().mean()),
@@ -196,11 +197,11 @@ class Trainer:
             region = 3
         else:
             if self.eps_ub is None:
-                self.eps_ub = float(loss_vol)
+                self.eps_ub = float(loss_vol.detach())
             g_v = _flat_grad(loss_vol, self.params, retain=True)
             g_f = _flat_grad(loss_feas, self.params, retain=False)
             d, lam, name = pareto_direction(
-                g_v, g_f, float(loss_vol), float(loss_feas), cfg.beta, cfg.eps_lb, max(self.eps_ub, cfg.eps_lb)
+                g_v, g_f, float(loss_vol.detach()), float(loss_feas.detach()), cfg.beta, cfg.eps_lb, max(self.eps_ub, cfg.eps_lb)
             )
             _set_grad(self.params, -d)
             region = REGION_CODES[name]

@@ -108,13 +108,51 @@ class NeuralBarrier(nn.Module):
     def delta(self, x: torch.Tensor) -> torch.Tensor:
         return self.network(x) ** 2
 
+    def network_and_jacobian(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """MLP_theta(x~) (N,) and its Jacobian in x (N, n), in forward mode, layer by layer.
+
+        Forward mode keeps training to one backward pass (no double backward through
+        autograd); it is differentiable in theta.
+        """
+        n = self.system.n
+        cols, jac_cols = [], []
+        eye = torch.eye(n, dtype=torch.float64)
+        for i, p in enumerate(self.periodic):
+            if p:
+                s, c = torch.sin(x[:, i]), torch.cos(x[:, i])
+                cols += [s, c]
+                jac_cols += [c[:, None] * eye[i], -s[:, None] * eye[i]]
+            else:
+                cols.append((x[:, i] - self.center[i]) / self.scale[i])
+                jac_cols.append((eye[i] / self.scale[i]).expand(len(x), n))
+        z = torch.stack(cols, dim=1)
+        jac = torch.stack(jac_cols, dim=1)  # (N, features, n)
+        name = self.activation
+        for layer in self.mlp.layers[:-1]:
+            pre = layer(z)
+            jac = torch.einsum("oi,nik->nok", layer.weight, jac)
+            if name == "tanh":
+                z = torch.tanh(pre)
+                slope = 1 - z * z
+            elif name == "softplus":
+                z = nn.functional.softplus(pre)
+                slope = torch.sigmoid(pre)
+            else:
+                sig = torch.sigmoid(pre)
+                z = pre * sig
+                slope = sig * (1 + pre * (1 - sig))
+            jac = slope[:, :, None] * jac
+        last = self.mlp.layers[-1]
+        y = last(z).squeeze(-1)
+        jy = torch.einsum("oi,nik->nok", last.weight, jac)[:, 0, :]
+        return y, jy
+
     def h_and_grad(self, x: torch.Tensor, sysvals: dict, create_graph: bool = False):
         """h_theta (N,) and its gradient in x (N, n), from precomputed h and grad h."""
-        x = x.detach().requires_grad_(True)
-        delta = self.delta(x)
-        (grad_delta,) = torch.autograd.grad(delta.sum(), x, create_graph=create_graph)
-        h_theta = sysvals["h"] - delta
-        return h_theta, sysvals["grad_h"] - grad_delta
+        y, jy = self.network_and_jacobian(x)
+        if not create_graph:
+            y, jy = y.detach(), jy.detach()
+        return sysvals["h"] - y * y, sysvals["grad_h"] - 2 * y[:, None] * jy
 
     def vertex_conditions(self, x: torch.Tensor, sysvals: dict, create_graph: bool = False):
         """c_v(x) for every vertex (N, k) and h_theta (N,)."""
