@@ -44,6 +44,7 @@ class TrainConfig:
     band: float = 0.0  # the condition is trained on {h_theta >= -band}
     exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
     lr: float = 3e-3
+    lr_final_factor: float = 0.1  # the learning rate decays linearly to lr * this over the run
     lambda_feas: float = 10.0
     lambda_vol: float = 1.0
     beta: float = 1.0
@@ -227,11 +228,19 @@ class Trainer:
             return [("linear", cfg.init_iterations + main), ("feasibility", cfg.final_iterations)]
         return [("linear", cfg.init_iterations), ("pareto", main), ("feasibility", cfg.final_iterations)]
 
+    def set_lr(self, fraction: float) -> None:
+        """Linear decay from lr to lr * lr_final_factor as ``fraction`` goes from 0 to 1."""
+        cfg = self.config
+        scale = 1.0 - (1.0 - cfg.lr_final_factor) * min(max(fraction, 0.0), 1.0)
+        for group in self.optimizer.param_groups:
+            group["lr"] = cfg.lr * scale
+
     def run(self, progress: Callable[[int, int, dict], None] | None = None) -> NeuralBarrier:
         total = sum(n for _, n in self.phases())
         done = 0
         for phase, count in self.phases():
             for _ in range(count):
+                self.set_lr(done / max(total - 1, 1))
                 info = self.step(phase)
                 done += 1
                 if progress is not None:

@@ -1,0 +1,284 @@
+"""The learn-verify loop: train, falsify fast, feed counterexamples back, prove.
+
+This is the only module that uses both the learner and the certifier.  Each round:
+
+1. fast falsification: a dense grid of the condition and a few IPOPT starts;
+2. if nothing is found, the interval proof of the condition and of the edge rule;
+3. counterexamples (and, after an inconclusive proof, the undecided boxes) join the
+   learner's hard set with a small cloud of neighbours, and training continues with
+   a feasibility-first fine-tune.
+
+The best certified model is kept (largest certified area, then coverage); a worse
+model never replaces it.  After every round the model file is rewritten (atomically)
+with the loop state, so an interrupted run resumes from its last saved round.
+"""
+
+from __future__ import annotations
+
+import copy
+import sys
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from certify.falsify import falsify
+from certify.grid import grid_check
+from certify.prove import prove, prove_edge
+from learner.train import TrainConfig, Trainer
+from pcbf_verify.checkpoint import load_model, save_model
+from pcbf_verify.errors import InputError
+from pcbf_verify.systems.base import ControlAffineSystem
+
+
+@dataclass
+class LoopConfig:
+    """Budgets of the loop; the defaults certify the 2-D catalog systems."""
+
+    rounds: int = 6
+    seconds: float | None = None  # wall-clock budget of the whole loop
+    margin: float = 0.0  # the certified margin (training uses its own, larger one)
+    fast_grid: int = 400
+    starts: int = 20
+    proof_max_seconds: float = 40.0
+    proof_max_boxes: int = 2_000_000
+    finetune_iterations: int = 300
+    neighbours: int = 16
+    neighbour_radius: float = 0.01  # as a fraction of the width of X per state
+    margin_growth: float = 1.5  # the training margin grows after an inconclusive proof
+
+    def __post_init__(self):
+        if self.rounds < 1 or self.fast_grid < 2 or self.starts < 0 or self.finetune_iterations < 1:
+            raise ValueError("rounds >= 1, fast_grid >= 2, starts >= 0 and finetune_iterations >= 1 are required")
+
+
+@dataclass
+class RoundRecord:
+    round: int
+    seconds: float
+    area_C: float
+    coverage: float | None
+    leak: float | None
+    min_margin: float | None
+    counterexamples: int
+    proof: str  # passed / failed / inconclusive / not run
+    edge: str
+    undecided_boxes: int
+    certified: bool
+    train_margin: float
+
+
+@dataclass
+class LoopResult:
+    system: ControlAffineSystem
+    barrier: object  # the model written: the best certified one, else the last
+    certified: bool
+    rounds: list[RoundRecord] = field(default_factory=list)
+    seconds: float = 0.0
+    output: Path | None = None
+
+    def summary_line(self) -> str:
+        best = next((r for r in reversed(self.rounds) if r.certified), self.rounds[-1] if self.rounds else None)
+        cov = f", coverage {100 * best.coverage:.1f}% of the kernel" if best is not None and best.coverage is not None else ""
+        area = f", area of C {best.area_C:.3f}" if best is not None else ""
+        state = "certified (sound)" if self.certified else "not certified"
+        return f"pcbf-train: {self.system.name}: {state} after {len(self.rounds)} rounds in {self.seconds:.1f} s{area}{cov} -> {self.output}"
+
+
+def neighbourhood(points: np.ndarray, system: ControlAffineSystem, count: int, radius: float, rng) -> np.ndarray:
+    """The points and a Gaussian cloud of neighbours around each, clipped to X."""
+    points = np.atleast_2d(points)
+    if len(points) == 0:
+        return points.reshape(0, system.n)
+    scale = radius * (system.hi - system.lo)
+    cloud = points[:, None, :] + rng.normal(size=(len(points), count, system.n)) * scale
+    return np.clip(np.concatenate([points, cloud.reshape(-1, system.n)]), system.lo, system.hi)
+
+
+def _box_centres(boxes: np.ndarray) -> np.ndarray:
+    if boxes is None or len(boxes) == 0:
+        return np.zeros((0, 0))
+    boxes = np.asarray(boxes)
+    return (boxes[:, 0] + boxes[:, 1]) / 2 if boxes.ndim == 3 else boxes
+
+
+def _round_checks(barrier, loop: LoopConfig, seed: int):
+    """Grid and NLP; then, if they find nothing, the proof and the edge check."""
+    grid = grid_check(barrier, margin=loop.margin, resolution=loop.fast_grid, seed=seed)
+    nlp = falsify(barrier, margin=loop.margin, starts=loop.starts, seed_points=grid.artifacts.get("seed_points"), seed=seed)
+    found = [*grid.counterexamples, *nlp.counterexamples]
+    proof = edge = None
+    if not found:
+        proof = prove(barrier, margin=loop.margin, max_seconds=loop.proof_max_seconds, max_boxes=loop.proof_max_boxes)
+        found = list(proof.counterexamples)
+        if proof.status == "passed":
+            edge = prove_edge(barrier)
+            found += list(edge.counterexamples)
+    return grid, nlp, proof, edge, found
+
+
+def _loop_state(trainer: Trainer, records: list, best: dict | None, train_margin: float, loop: LoopConfig) -> dict:
+    return {
+        "config": asdict(loop),
+        "rounds": [asdict(r) for r in records],
+        "hard_set": trainer.hard_x.clone(),
+        "train_margin": float(train_margin),
+        "generator_state": trainer.generator.get_state(),
+        "optimizer": trainer.optimizer.state_dict(),
+        "best": best,
+    }
+
+
+def _save(output: Path, trainer: Trainer, config: TrainConfig, records, best, train_margin, loop, seconds) -> None:
+    barrier = trainer.barrier
+    if best is not None:
+        # The file holds the best certified network; the loop state lets a resume continue training.
+        barrier = copy.deepcopy(trainer.barrier)
+        barrier.mlp.load_state_dict(best["state_dict"])
+    training = {**config.to_dict(), "seconds": seconds, "system": trainer.system.reference}
+    extra = {
+        "hard_set": trainer.hard_x.clone(),
+        "loop": _loop_state(trainer, records, best, train_margin, loop),
+        "current_state_dict": {k: v.detach().clone() for k, v in trainer.barrier.mlp.state_dict().items()},
+    }
+    save_model(output, barrier, training, trainer.history.to_dict(), extra=extra)
+
+
+def _say(verbose: bool, text: str) -> None:
+    if verbose:
+        print(text, file=sys.stderr, flush=True)
+
+
+def run_loop(
+    system: ControlAffineSystem,
+    config: TrainConfig,
+    loop: LoopConfig,
+    output: Path,
+    resume: bool = False,
+    verbose: bool = True,
+) -> LoopResult:
+    """Run the learn-verify loop and write the model file after every round."""
+    start = time.perf_counter()
+    output = Path(output)
+    records: list[RoundRecord] = []
+    best: dict | None = None
+    train_margin = config.margin
+    rng = np.random.default_rng(config.seed + 1)
+    if resume:
+        trainer, records, best, train_margin, elapsed = _resume(output, system, config)
+        start -= elapsed
+    else:
+        trainer = Trainer(system, config)
+        bar = _progress_bar(config.iterations, verbose, f"train {system.name}")
+        try:
+            trainer.run(bar.callback)
+        finally:
+            bar.close()
+    first_round = len(records)
+    for index in range(first_round, first_round + loop.rounds) if resume else range(loop.rounds):
+        if loop.seconds is not None and time.perf_counter() - start > loop.seconds:
+            _say(verbose, f"  loop budget of {loop.seconds:g} s spent")
+            break
+        t0 = time.perf_counter()
+        barrier = trainer.barrier
+        grid, nlp, proof, edge, found = _round_checks(barrier, loop, seed=config.seed + index)
+        certified = proof is not None and proof.status == "passed" and edge is not None and edge.status == "passed"
+        record = RoundRecord(
+            round=index,
+            seconds=0.0,
+            area_C=float(grid.figures.get("area_C", 0.0)),
+            coverage=grid.figures.get("coverage"),
+            leak=grid.figures.get("leak"),
+            min_margin=grid.figures.get("min_margin"),
+            counterexamples=len(found),
+            proof=proof.status if proof is not None else "not run",
+            edge=edge.status if edge is not None else "not run",
+            undecided_boxes=int(proof.figures.get("undecided_boxes", 0)) if proof is not None else 0,
+            certified=certified,
+            train_margin=train_margin,
+        )
+        if certified and (best is None or record.area_C > best["area_C"]):
+            best = {
+                "state_dict": {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()},
+                "area_C": record.area_C,
+                "coverage": record.coverage,
+                "round": index,
+            }
+        if not certified:
+            hard = [np.array([c.x for c in found])] if found else []
+            if proof is not None and proof.status == "inconclusive":
+                hard.append(_box_centres(proof.artifacts.get("undecided")))
+                train_margin *= loop.margin_growth
+            points = np.concatenate([h for h in hard if h.size]) if any(h.size for h in hard) else np.zeros((0, system.n))
+            trainer.add_hard_points(neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng))
+            trainer.config.margin = train_margin
+            bar = _progress_bar(loop.finetune_iterations, verbose, f"round {index} fine-tune")
+            try:
+                for i in range(loop.finetune_iterations):
+                    info = trainer.step("feasibility")
+                    bar.callback(i + 1, loop.finetune_iterations, {"phase": "feasibility", **info})
+            finally:
+                bar.close()
+        record.seconds = time.perf_counter() - t0
+        records.append(record)
+        cov = f" coverage {100 * record.coverage:.1f}%" if record.coverage is not None else ""
+        mm = f"{record.min_margin:.4f}" if record.min_margin is not None else "n/a"
+        _say(
+            verbose,
+            f"  round {index}: area {record.area_C:.3f}{cov}, min c {mm}, counterexamples {record.counterexamples}, "
+            f"proof {record.proof}, edge {record.edge} ({record.seconds:.1f} s)",
+        )
+        _save(output, trainer, config, records, best, train_margin, loop, time.perf_counter() - start)
+        if certified:
+            break
+    result_barrier = trainer.barrier
+    if best is not None:
+        result_barrier = copy.deepcopy(trainer.barrier)
+        result_barrier.mlp.load_state_dict(best["state_dict"])
+    return LoopResult(system, result_barrier, best is not None, records, time.perf_counter() - start, output)
+
+
+def _resume(output: Path, system: ControlAffineSystem, config: TrainConfig):
+    """Rebuild the trainer from a saved round: network, hard set, optimizer and sampling state."""
+    model = load_model(output, system=system)
+    state = model.payload.get("loop")
+    if not isinstance(state, dict) or "rounds" not in state:
+        raise InputError(f"{output}: holds no loop state to resume from")
+    saved = model.training
+    for key in ("hidden", "activation", "gamma"):
+        if key in saved:
+            setattr(config, key, tuple(saved[key]) if key == "hidden" else saved[key])
+    trainer = Trainer(system, config, barrier=model.barrier)
+    current = model.payload.get("current_state_dict")
+    if isinstance(current, dict):
+        trainer.barrier.mlp.load_state_dict(current)
+    trainer.barrier.train()
+    hard = state.get("hard_set")
+    if isinstance(hard, torch.Tensor) and len(hard):
+        trainer.add_hard_points(hard.numpy())
+    try:
+        trainer.optimizer.load_state_dict(state["optimizer"])
+        trainer.generator.set_state(state["generator_state"])
+    except (KeyError, ValueError, RuntimeError, TypeError) as exc:
+        raise InputError(f"{output}: loop state is damaged ({exc})") from None
+    trainer.history.__dict__.update({k: list(v) for k, v in model.history.items() if k in trainer.history.__dict__})
+    records = [RoundRecord(**r) for r in state["rounds"]]
+    seconds = float(saved.get("seconds", 0.0))
+    return trainer, records, state.get("best"), float(state.get("train_margin", config.margin)), seconds
+
+
+class _Bar:
+    def __init__(self, bar, callback):
+        self.bar, self.callback = bar, callback
+
+    def close(self):
+        self.bar.close()
+
+
+def _progress_bar(total: int, enabled: bool, desc: str) -> _Bar:
+    from pcbf_verify.train_cli import make_progress
+
+    bar, callback = make_progress(total, enabled, desc)
+    return _Bar(bar, callback)

@@ -1,0 +1,195 @@
+"""`pcbf-train SYSTEM -o model.pt`: train a PCBF, or run the learn-verify loop with --rounds."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from pcbf_verify.errors import InputError
+
+EPILOG = """\
+exit codes:
+  0  trained (with --rounds: the loop ended with a sound certificate)
+  1  with --rounds: the loop ended without a certificate (the best model is still written)
+  2  usage or input error
+"""
+
+
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
+    return value
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
+    return value
+
+
+def _finite_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if value != value or value in (float("inf"), float("-inf")):
+        raise argparse.ArgumentTypeError(f"expected a finite number, got {text!r}")
+    return value
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(w) for w in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--hidden takes widths like 32,32, got {text!r}") from None
+    if not widths or any(w <= 0 or w > 4096 for w in widths):
+        raise argparse.ArgumentTypeError("--hidden widths must be in 1..4096")
+    return widths
+
+
+def _param(text: str) -> tuple[str, float]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.isidentifier():
+        raise argparse.ArgumentTypeError(f"--param takes name=value, got {text!r}")
+    return key, _finite_float(value)
+
+
+def build_parser():
+    from learner.train import TrainConfig
+    from pcbf_verify.cli import ArgumentParser
+
+    d = TrainConfig()
+    p = ArgumentParser(
+        prog="pcbf-train",
+        description="Train a Pareto control barrier function (h_theta = h - MLP^2) for a system.",
+        epilog=EPILOG,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    p.add_argument("system", help="catalog name (double_integrator, inverted_pendulum, pendulum_lqr, quadrotor) or package.module:function")
+    p.add_argument("-o", "--output", required=True, help="model file to write")
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE", help="system parameter (repeatable)")
+    p.add_argument("--method", choices=["pareto", "linear"], default=d.method)
+    p.add_argument("--sampling", choices=["inside", "boundary"], default=d.sampling)
+    p.add_argument("--volume-domain", choices=["S", "C"], default=d.volume_domain, help="where L_vol is sampled")
+    p.add_argument("--seed", type=_nonnegative_int, default=d.seed)
+    p.add_argument("--iterations", type=_positive_int, default=d.iterations)
+    p.add_argument("--init-iterations", type=_nonnegative_int, default=d.init_iterations)
+    p.add_argument("--final-iterations", type=_nonnegative_int, default=d.final_iterations)
+    p.add_argument("--samples", type=_positive_int, default=d.samples)
+    p.add_argument("--hidden", type=_hidden, default=d.hidden)
+    p.add_argument("--activation", choices=["tanh", "softplus", "silu"], default=d.activation)
+    p.add_argument("--gamma", type=_finite_float, default=d.gamma, help="alpha(s) = gamma s")
+    p.add_argument("--margin", type=_finite_float, default=d.margin, help="training margin of the condition")
+    p.add_argument("--lr", type=_finite_float, default=d.lr)
+    p.add_argument("--lambda-feas", type=_finite_float, default=d.lambda_feas)
+    p.add_argument("--lambda-vol", type=_finite_float, default=d.lambda_vol)
+    p.add_argument("--beta", type=_finite_float, default=d.beta)
+    p.add_argument("--eps-lb", type=_finite_float, default=d.eps_lb)
+    p.add_argument("--eps-ub", type=_finite_float, default=d.eps_ub)
+    p.add_argument("--rounds", type=_nonnegative_int, default=0, help="learn-verify rounds (0: train only)")
+    p.add_argument("--loop-seconds", type=_finite_float, default=None, help="time budget of the loop")
+    p.add_argument("--resume", action="store_true", help="continue the loop from the model file's last saved round")
+    p.add_argument("--system", dest="trust", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--quiet", action="store_true", help="no progress bar, no per-round lines")
+    return p
+
+
+def make_progress(total: int, enabled: bool, desc: str):
+    """A tqdm bar on stderr (off when not a terminal or CI is set) and its callback."""
+    import os
+
+    from tqdm import tqdm
+
+    enabled = enabled and sys.stderr.isatty() and not os.environ.get("CI")
+    bar = tqdm(total=total, desc=desc, file=sys.stderr, disable=not enabled, leave=False, dynamic_ncols=True)
+
+    def callback(done, total_, info):
+        bar.total = total_
+        bar.n = done
+        if done % 10 == 0 or done == total_:
+            bar.set_postfix_str(f"{info.get('phase', '')} Lv={info['loss_vol']:.4f} Lf={info['loss_feas']:.4f} C={info['volume_fraction']:.3f}")
+            bar.refresh()
+
+    return bar, callback
+
+
+def _config_from_args(args):
+    from learner.train import TrainConfig
+
+    try:
+        return TrainConfig(
+            method=args.method,
+            sampling=args.sampling,
+            volume_domain=args.volume_domain,
+            iterations=args.iterations,
+            init_iterations=min(args.init_iterations, args.iterations),
+            final_iterations=min(args.final_iterations, args.iterations),
+            samples=args.samples,
+            hidden=args.hidden,
+            activation=args.activation,
+            gamma=args.gamma,
+            margin=args.margin,
+            lr=args.lr,
+            lambda_feas=args.lambda_feas,
+            lambda_vol=args.lambda_vol,
+            beta=args.beta,
+            eps_lb=args.eps_lb,
+            eps_ub=args.eps_ub,
+            seed=args.seed,
+        )
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+
+
+def run(argv=None) -> int:
+    from learner.train import Trainer
+    from pcbf_verify.checkpoint import save_model
+    from pcbf_verify.systems import get_system
+
+    args = build_parser().parse_args(argv)
+    config = _config_from_args(args)
+    system = get_system(args.system, dict(args.param))
+    output = Path(args.output)
+    if output.exists() and output.is_dir():
+        raise InputError(f"{output}: is a directory")
+    if args.rounds > 0 or args.resume:
+        from pcbf_verify.pipeline import LoopConfig, run_loop
+
+        loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds)
+        result = run_loop(system, config, loop, output, resume=args.resume, verbose=not args.quiet)
+        print(result.summary_line())
+        return 0 if result.certified else 1
+    start = time.perf_counter()
+    trainer = Trainer(system, config)
+    bar, callback = make_progress(config.iterations, not args.quiet, f"train {system.name}")
+    try:
+        trainer.run(callback)
+    finally:
+        bar.close()
+    seconds = time.perf_counter() - start
+    history = trainer.history.to_dict()
+    training = {**config.to_dict(), "seconds": seconds, "system": system.reference}
+    save_model(output, trainer.barrier, training, history, extra={"hard_set": trainer.hard_x})
+    frac = history["volume_fraction"][-1] if history["volume_fraction"] else float("nan")
+    print(
+        f"pcbf-train: {system.name} {config.method}/{config.sampling} seed {config.seed}: "
+        f"{config.iterations} iterations in {seconds:.1f} s, L_vol {history['loss_vol'][-1]:.4g}, "
+        f"L_feas {history['loss_feas'][-1]:.4g}, C holds {100 * frac:.1f}% of S's samples -> {output}"
+    )
+    return 0
+
+
+def main(argv=None) -> int:
+    from pcbf_verify.cli import run_guarded
+
+    return run_guarded("pcbf-train", lambda: run(argv))

@@ -1,0 +1,149 @@
+"""The learner: sampling is uniform on C, training is deterministic for a seed, the CLI writes a model."""
+
+import numpy as np
+import pytest
+import torch
+from scipy import stats
+
+from learner.sampling import SafeSetPool, boundary_points, inside_mask
+from learner.train import TrainConfig, Trainer, make_barrier, train
+from pcbf_verify import get_system, load_model
+from pcbf_verify.errors import InputError
+from pcbf_verify.train_cli import main as train_main
+
+SMALL = dict(
+    iterations=40, init_iterations=10, final_iterations=10, samples=256, pool_size=5000, hidden=(8, 8), log_every=5
+)
+
+
+def test_inside_samples_are_uniform_on_C():
+    """Samples kept by rejection are uniform on C: chi-square of cell counts on C's cells (fixed seed)."""
+    system = get_system("double_integrator")
+    rng = np.random.default_rng(3)
+    barrier = make_barrier(system, TrainConfig(hidden=(8,)))
+    with torch.no_grad():  # a non-trivial C: delta grows with p
+        barrier.mlp.layers[-1].weight.fill_(0.0)
+        barrier.mlp.layers[-1].bias.fill_(0.0)
+        barrier.mlp.layers[0].weight.zero_()
+        barrier.mlp.layers[0].weight[:, 0] = 1.0
+        barrier.mlp.layers[-1].weight[0, 0] = 0.9
+    pool = SafeSetPool(system, 60_000, rng)
+    x, vals = pool.xt, pool.values  # the pool: i.i.d. uniform on S; steps draw subsets of it
+    keep = inside_mask(barrier, x, vals["h"]).numpy()
+    pts = x.numpy()[keep]
+    assert 0.2 < keep.mean() < 0.95
+    # Cells of a 10x10 grid lying entirely in C (checked on a fine sub-grid) must get equal counts.
+    edges = np.linspace(-5, 5, 11)
+    full = []
+    for i in range(10):
+        for j in range(10):
+            sub = np.stack(
+                np.meshgrid(np.linspace(edges[i], edges[i + 1], 8), np.linspace(edges[j], edges[j + 1], 8)), -1
+            ).reshape(-1, 2)
+            if np.all(barrier.h(sub) >= 0):
+                full.append((i, j))
+    assert len(full) >= 20
+    counts, _, _ = np.histogram2d(pts[:, 0], pts[:, 1], bins=[edges, edges])
+    observed = np.array([counts[i, j] for i, j in full])
+    result = stats.chisquare(observed)
+    assert result.pvalue > 1e-3, result
+    # and nothing outside C is kept
+    assert np.all(barrier.h(pts) >= -1e-12)
+
+
+def test_boundary_points_lie_on_the_boundary():
+    system = get_system("double_integrator")
+    config = TrainConfig(**SMALL)
+    trainer = Trainer(system, config)
+    with torch.no_grad():
+        trainer.barrier.mlp.layers[-1].bias.fill_(0.5)
+    x, _ = boundary_points(trainer.barrier, trainer.pool, 200, torch.Generator().manual_seed(1))
+    assert len(x) > 0
+    assert np.max(np.abs(trainer.barrier.h(x.numpy()))) < 1e-4
+
+
+def test_same_seed_same_weights_and_different_seed_differs():
+    system = get_system("double_integrator")
+    a, _ = train(system, TrainConfig(seed=5, **SMALL))
+    b, _ = train(system, TrainConfig(seed=5, **SMALL))
+    c, _ = train(system, TrainConfig(seed=6, **SMALL))
+    for (wa, ba), (wb, bb) in zip(a.weights(), b.weights()):
+        assert np.array_equal(wa, wb) and np.array_equal(ba, bb)
+    assert any(not np.array_equal(wa, wc) for (wa, _), (wc, _) in zip(a.weights(), c.weights()))
+
+
+@pytest.mark.parametrize("method,sampling", [("pareto", "inside"), ("linear", "boundary")])
+def test_history_records_losses_regions_and_volume(method, sampling):
+    system = get_system("inverted_pendulum")
+    _, history = train(system, TrainConfig(method=method, sampling=sampling, **SMALL))
+    h = history.to_dict()
+    assert len(h["loss_vol"]) == len(h["loss_feas"]) == len(h["region"]) == len(h["volume_fraction"]) > 3
+    assert all(np.isfinite(h["loss_vol"])) and all(0 <= f <= 1 for f in h["volume_fraction"])
+    regions = set(h["region"])
+    assert 3 in regions  # the feasibility-first finish
+    if method == "pareto":
+        assert regions & {-1, 0, 1}
+    else:
+        assert 2 in regions and not regions & {-1, 0, 1}
+
+
+def test_hard_set_enters_the_feasibility_loss():
+    system = get_system("double_integrator")
+    trainer = Trainer(system, TrainConfig(**SMALL))
+    _, before, _ = trainer.losses()
+    bad = np.array([[4.5, 3.0], [-4.5, -3.0]])  # near the wall, moving into it: c < 0 there while in C
+    trainer.add_hard_points(np.repeat(bad, 200, axis=0))
+    _, after, _ = trainer.losses()
+    assert float(after.detach()) > float(before.detach())
+
+
+def test_train_cli_writes_a_loadable_model(tmp_path, capsys):
+    out = tmp_path / "m.pt"
+    code = train_main(
+        [
+            "double_integrator",
+            "-o",
+            str(out),
+            "--iterations",
+            "30",
+            "--init-iterations",
+            "5",
+            "--final-iterations",
+            "5",
+            "--samples",
+            "128",
+            "--hidden",
+            "8,8",
+            "--quiet",
+        ]
+    )
+    assert code == 0
+    model = load_model(out)
+    assert model.training["iterations"] == 30 and len(model.history["loss_vol"]) > 0
+    assert "pcbf-train" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["no_such_system", "-o", "x.pt"],
+        ["double_integrator", "-o", "x.pt", "--iterations", "0"],
+        ["double_integrator", "-o", "x.pt", "--hidden", "a,b"],
+        ["double_integrator"],
+        ["double_integrator", "-o", "x.pt", "--gamma", "-1"],
+    ],
+)
+def test_train_cli_bad_input_exit_2(argv, tmp_path, capsys, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    code = train_main(argv)
+    assert code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "error" in err[0]
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_config_rejects_nonsense():
+    with pytest.raises(ValueError):
+        TrainConfig(method="magic")
+    with pytest.raises(InputError):
+        get_system("double_integrator", {"no_such_param": 1.0})
