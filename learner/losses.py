@@ -7,9 +7,16 @@ import torch
 from pcbf_verify.barrier import NeuralBarrier
 
 
-def volume_loss(barrier: NeuralBarrier, x: torch.Tensor) -> torch.Tensor:
-    """L_vol = mean delta_theta(x_i)."""
-    return barrier.delta(x).mean()
+def volume_loss(barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor | None = None, clamp: float | None = None):
+    """L_vol = mean delta_theta(x_i); with ``clamp``, mean min(delta, h + clamp).
+
+    The clamped form stops charging for delta far above h (points well outside C,
+    where its size does not matter) while still charging every point that C loses.
+    """
+    delta = barrier.delta(x)
+    if clamp is not None and h is not None:
+        delta = torch.minimum(delta, h + clamp)
+    return delta.mean()
 
 
 def feasibility_terms(

@@ -31,16 +31,17 @@ class TrainConfig:
     method: str = "pareto"
     sampling: str = "inside"
     volume_domain: str = "S"  # where L_vol is sampled: all of S (penalizes shrinking C) or C only (the source)
+    volume_clamp: float | None = 0.05  # on S: charge min(delta, h + clamp) (None: plain mean delta)
     iterations: int = 1500
     init_iterations: int = 300  # linear-combination initialization (the source's first phase)
-    final_iterations: int = 400  # feasibility-first finish: ends on the feasible side
-    samples: int = 4096
+    final_iterations: int = 100  # feasibility-first finish: ends on the feasible side
+    samples: int = 2048
     pool_size: int = 200_000
     boundary_samples: int = 1024
     hidden: tuple = (32, 32)
     activation: str = "tanh"
     gamma: float = 1.0
-    margin: float = 0.02  # training margin m_train > the certified margin, so the proof has slack
+    margin: float = 0.005  # training margin m_train > the certified margin, so the proof has slack
     band: float = 0.0  # the condition is trained on {h_theta >= -band}
     exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
     lr: float = 3e-3
@@ -49,7 +50,11 @@ class TrainConfig:
     lambda_vol: float = 1.0
     beta: float = 1.0
     eps_lb: float = 0.0
-    eps_ub: float | None = None  # None: L_vol at the end of initialization (adapted, no tuning)
+    eps_ub: float | None = None  # None: L_vol at the end of initialization, then adapted (no tuning)
+    normalize_gradients: bool = True  # min-norm step on unit gradients: neither loss's scale decides it
+    eps_adapt: float = 0.02  # per log interval: eps grows by this factor while samples violate, shrinks otherwise
+    eps_width: float = 0.2  # eps_lb = (1 - eps_width) * eps_ub when adapting
+    violation_tolerance: float = 0.001  # the fraction of violating samples eps adaptation aims at
     final_volume_weight: float = 0.05
     seed: int = 0
     log_every: int = 10
@@ -144,6 +149,8 @@ class Trainer:
         if hard_set is not None and len(hard_set):
             self.add_hard_points(hard_set)
         self.eps_ub = config.eps_ub
+        self.eps_lb = config.eps_lb
+        self._violations: list[float] = []
         self.start = time.perf_counter()
         self.step_count = 0
 
@@ -175,7 +182,7 @@ class Trainer:
         if cfg.volume_domain == "C" and inside.any():
             loss_vol = volume_loss(self.barrier, x_s[inside])
         else:
-            loss_vol = volume_loss(self.barrier, x_s)
+            loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp)
         x_f, v_f = self._feasibility_batch(x_s, v_s)
         hinge, counted, c = feasibility_terms(self.barrier, x_f, v_f, cfg.margin, cfg.band, cfg.exit_weight)
         loss_feas = hinge.sum() / max(int(counted.sum()), 1)
@@ -194,16 +201,25 @@ class Trainer:
             (cfg.lambda_feas * loss_feas + cfg.lambda_vol * loss_vol).backward()
             region = 2
         elif phase == "feasibility":
-            (loss_feas + cfg.final_volume_weight * loss_vol).backward()
+            (cfg.lambda_feas * loss_feas + cfg.final_volume_weight * loss_vol).backward()
             region = 3
         else:
             if self.eps_ub is None:
                 self.eps_ub = float(loss_vol.detach())
+                self.eps_lb = (1 - cfg.eps_width) * self.eps_ub if cfg.eps_adapt > 0 else cfg.eps_lb
             g_v = _flat_grad(loss_vol, self.params, retain=True)
             g_f = _flat_grad(loss_feas, self.params, retain=False)
+            if cfg.normalize_gradients:
+                g_v = g_v / g_v.norm().clamp_min(1e-30)
+                g_f = g_f / g_f.norm().clamp_min(1e-30)
             d, lam, name = pareto_direction(
-                g_v, g_f, float(loss_vol.detach()), float(loss_feas.detach()), cfg.beta, cfg.eps_lb, max(self.eps_ub, cfg.eps_lb)
+                g_v, g_f, float(loss_vol.detach()), float(loss_feas.detach()), cfg.beta, self.eps_lb, max(self.eps_ub, self.eps_lb)
             )
+            self._adapt_eps(stats["violation_fraction"])
+            if not torch.any(g_f != 0):
+                # Every sample satisfies the condition: feasibility is an inactive constraint and
+                # the min-norm step would be d = 0 (a stall).  Descend the volume loss alone.
+                d = -g_v
             _set_grad(self.params, -d)
             region = REGION_CODES[name]
         self.optimizer.step()
@@ -220,6 +236,24 @@ class Trainer:
             h.violation_fraction.append(stats["violation_fraction"])
             h.seconds.append(time.perf_counter() - self.start)
         return info
+
+    def _adapt_eps(self, violation_fraction: float) -> None:
+        """Move Omega_beta: more volume loss allowed while samples violate, less once they do not.
+
+        This is the dual of "L_feas = 0 subject to the largest C": the band settles where
+        the sampled violations just vanish, so the Pareto phase ends on the feasible side.
+        """
+        cfg = self.config
+        if cfg.eps_adapt <= 0:
+            return
+        self._violations.append(violation_fraction)
+        if len(self._violations) < cfg.log_every:
+            return
+        mean = float(np.mean(self._violations))
+        self._violations.clear()
+        factor = 1 + cfg.eps_adapt if mean > cfg.violation_tolerance else 1 - cfg.eps_adapt
+        self.eps_ub *= factor
+        self.eps_lb = (1 - cfg.eps_width) * self.eps_ub
 
     def phases(self) -> list[tuple[str, int]]:
         cfg = self.config
