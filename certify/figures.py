@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-FIGURE_ORDER = ("sets", "margin", "proof", "training")
+FIGURE_ORDER = ("sets", "margin", "proof", "robust_proof", "closed_loop", "training")
 SET_RESOLUTION = 401  # points per axis for the set and margin figures drawn from a barrier
 MAX_PIXELS = 800  # images are downsampled to this many pixels per axis to keep PDFs small
 PROOF_COLOURS = {"proved": "#4daf4a", "outside": "#d9d9d9", "undecided": "#e41a1c"}
@@ -250,7 +250,8 @@ def _coverage_raster(lo, hi, x_edges, y_edges) -> np.ndarray:
     return np.cumsum(np.cumsum(diff, axis=0), axis=1)[:nx, :ny] > 0
 
 
-def proof_figure(cert: dict, proof_artifacts: dict | None, folder: Path) -> str | None:
+def proof_figure(cert: dict, proof_artifacts: dict | None, folder: Path, stem: str = "proof",
+                 title: str = "Interval branch-and-bound boxes") -> str | None:
     """Draw the branch-and-bound boxes (proved / outside C / undecided) over the first two states; return the stem."""
     if not proof_artifacts:
         return None
@@ -291,10 +292,25 @@ def proof_figure(cert: dict, proof_artifacts: dict | None, folder: Path) -> str 
     ax.set_ylim(y_edges[0], y_edges[-1])
     _labels(ax, cert)
     names = cert["system"]["state_names"]
-    title = "Interval branch-and-bound boxes" + ("" if len(names) <= 2 else "\n(projection onto the first two states)")
+    title = title + ("" if len(names) <= 2 else "\n(projection onto the first two states)")
     ax.set_title(title)
     ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8, frameon=False)
-    return _save(fig, folder, "proof")
+    return _save(fig, folder, stem)
+
+
+def closed_loop_figure(runs: list | None, barrier, folder: Path) -> str | None:
+    """Draw the closed-loop runs (trajectories over S, C and the kernel; u(t) and its limits; h_theta(t)); return the stem."""
+    if not runs or barrier is None:
+        return None
+    import matplotlib.pyplot as plt
+
+    from pcbf_verify.filters.figures import plot_closed_loop
+
+    fig = plot_closed_loop(runs, barrier.system, barrier, path=None, max_trajectories=8)
+    try:
+        return _save(fig, folder, "closed_loop")
+    finally:
+        plt.close(fig)  # plot_closed_loop draws through pyplot: close it, or every report leaks a figure
 
 
 def numeric_series(history: Any) -> dict[str, np.ndarray]:
@@ -357,7 +373,7 @@ def training_figure(history: Any, folder: Path) -> str | None:
 
 
 def make_figures(cert: dict, folder: Path, artifacts: dict[str, dict] | None = None, barrier=None,
-                 history: Any = None) -> list[str]:
+                 history: Any = None, closed_loop_runs: list | None = None) -> list[str]:
     """Write every figure the inputs allow into ``folder``; return the stems written, in FIGURE_ORDER."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -366,6 +382,9 @@ def make_figures(cert: dict, folder: Path, artifacts: dict[str, dict] | None = N
         sets_figure(cert, barrier, folder),
         margin_figure(cert, artifacts.get("grid"), barrier, folder),
         proof_figure(cert, artifacts.get("proof"), folder),
+        proof_figure(cert, artifacts.get("robust"), folder, stem="robust_proof",
+                     title="Robust proof: boxes on the inflated set"),
+        closed_loop_figure(closed_loop_runs, barrier, folder),
         training_figure(history, folder),
     ]
     return [stem for stem in written if stem]

@@ -170,7 +170,8 @@ def write_report(certification: Any, out_dir, barrier=None, history: dict | None
     try:
         (tmp / "certificate.json").write_text(text, encoding="utf-8")
         (tmp / "junit.xml").write_bytes(junit_xml(cert))
-        figures = make_figures(cert, tmp / FIGURE_DIR, _artifacts_of(certification), barrier, history)
+        figures = make_figures(cert, tmp / FIGURE_DIR, _artifacts_of(certification), barrier, history,
+                               closed_loop_runs=getattr(certification, "closed_loop_runs", None))
         _write_appendix(tmp, cert, figures)
         _replace_folder(tmp, out)
     except BaseException:
@@ -522,6 +523,15 @@ def _figure_caption(stem: str, cert: dict) -> list[Seg]:
                   "each, ringed when few)."), *note]
     if stem == "training":
         return [T("Training history from the model file: every numeric series it records, by record index.")]
+    if stem == "robust_proof":
+        level = (cert.get("robust") or {}).get("level")
+        return [T("Boxes of the robust proof on the inflated set {"), H_THETA, T(" "), GEQ, T(" "), N(level),
+                T("}: proved (green: c > 0 on the whole box), outside the inflated set (grey: "), H_THETA,
+                T(" below the level on the whole box) and undecided (red).")]
+    if stem == "closed_loop":
+        return [T("Closed loop, one row per filter and desired input: trajectories over S (black), C (green) and the "
+                  "viability kernel (purple, dashed, where known); the input against its limits (red, dashed); "), H_THETA,
+                T(" along the trajectories with the tolerance below 0 (red, dotted).")]
     return [T(f"Figure {stem}.")]
 
 
@@ -576,7 +586,7 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
                   "llrp{0.55\\linewidth}", small=True)
     else:
         doc.para(T("No checks were run."))
-    attach = {"grid": "margin", "proof": "proof"}
+    attach = {"grid": "margin", "proof": "proof", "robust": "robust_proof"}
     placed: set[str] = set()
     for check in checks:
         doc.subsubsection([T("Check "), C(check["name"]), T(f": {check['status']}")])
@@ -598,7 +608,7 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
     else:
         doc.para(T("No set figure was drawn for this run."))
     for stem in figure_names:
-        if stem not in placed and stem != "training":
+        if stem not in placed and stem not in ("training", "closed_loop"):
             doc.figure(stem, _figure_caption(stem, cert))
             placed.add(stem)
 
@@ -637,6 +647,9 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
         doc.para(T("With confidence 1 - beta, the violation probability is at most the bound. It speaks of the "
                    "sampling distribution, not of every point: it is not a proof."))
 
+    _robust_block(doc, cert, figure_names, placed)
+    _closed_loop_block(doc, cert, figure_names)
+
     if "training" in figure_names:
         doc.subsection("Training")
         doc.figure("training", _figure_caption("training", cert), width="\\linewidth")
@@ -647,3 +660,163 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
     doc.para(T("Seeds: "), C(_compact(cert.get("seeds", {}))), T("."))
     doc.table(["package", "version"], [[[C(k)], [T(str(v))]] for k, v in cert.get("versions", {}).items()], "ll")
     return doc.render()
+
+
+def _robust_block(doc: Doc, cert: dict, figure_names: list[str], placed: set[str]) -> None:
+    """The robust claim (--disturbance): its own status line; the nominal verdict above is not affected."""
+    robust = cert.get("robust")
+    if not robust:
+        return
+    doc.subsection("Robust claim under a bounded disturbance")
+    words = {"passed": "proved (interval branch-and-bound, rounding accounted for)", "failed": "refuted",
+             "inconclusive": "inconclusive (not decided within the budget)", "skipped": "not checked",
+             "error": "not decided (a sub-check raised)"}
+    doc.para(B(f"Robust claim: {words.get(robust['status'], robust['status'])}."),
+             T(" This status is separate from the verdict above, which speaks of C only."))
+    doc.para(T(robust["claim"]))
+    doc.para(T("Why margin 0 on the inflated set: with x' = f + g u + d and |∇"), H_THETA, T(" · d| ≤ D, a filter that "
+               "enforces the condition gives ḣ ≥ −γ h − D, so {"), H_THETA, T(" ≥ −D/γ} is invariant provided the "
+               "constraint is feasible there, i.e. c ≥ 0 on that set. c ≥ −D would only give a nominal ḣ ≥ 0 on its "
+               "edge, which the disturbance can push below 0."))
+    rows = [["disturbance bound D", [N(robust["disturbance"])]], ["gamma", [N(robust["gamma"])]],
+            ["inflated level −D/γ", [N(robust["level"])]], ["status", [B(robust["status"])]]]
+    for part in ("proof", "edge"):
+        sub = (robust.get("figures") or {}).get(part)
+        if isinstance(sub, dict):
+            rows.append([f"{part} status", [T(str(sub.get("status", "?")))]])
+    doc.table(["quantity", "value"], rows, "lr")
+    doc.para(T(robust.get("summary", "")))
+    cex = robust.get("counterexamples") or []
+    doc.para(T(f"Counterexamples on the inflated set: {len(cex)}."))
+    if cex:
+        names = cert["system"]["state_names"]
+        doc.table(["#", f"x = ({', '.join(names)})", "h_theta", "c"],
+                  [[str(i + 1), [C(_vector(c["x"]))], [N(c["h_theta"])], [N(c["c"])]]
+                   for i, c in enumerate(cex[:MAX_COUNTEREXAMPLE_ROWS])], "rp{0.5\\linewidth}rr", small=True)
+    if "robust_proof" in figure_names and "robust_proof" not in placed:
+        doc.figure("robust_proof", _figure_caption("robust_proof", cert))
+        placed.add("robust_proof")
+
+
+CLOSED_LOOP_COLUMNS = (
+    ("filter", "filter"), ("reference", "u_des"), ("trajectories", "N"), ("dt", "dt"), ("left_C", "left C"),
+    ("left_S", "left S"), ("min_h_theta", "min h_theta"), ("mean_deviation", "mean |u - u_des|"),
+    ("mean_step_ms", "ms/step"), ("tolerance_C", "tol C"), ("integration_error", "int. error E"),
+)
+
+
+def _closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
+    """The closed-loop study: per-filter table and figure; simulation evidence, not part of the claim."""
+    loop = cert.get("closed_loop")
+    if not loop:
+        return
+    doc.subsection("Closed loop under safety filters")
+    refs = loop.get("references") or {}
+    doc.para(T(f"{loop['trajectories']} initial states drawn uniformly in C (seed {loop['seed']}), simulated with "
+               "fixed-step RK4 and zero-order hold. Desired inputs: "),
+             T("; ".join(f"{k}: {v}" for k, v in refs.items()) or "see certificate.json", ),
+             T(". A trajectory counts as leaving C (S) only when "), H_THETA,
+             T(" (h) drops below minus the tolerance (integration error bound plus zero-order-hold drift, per "
+               "trajectory; docs/filters.md). This is simulation evidence, not part of the certified claim."))
+    verdict = loop.get("passed")
+    if verdict is True:
+        doc.para(B("No CBF-QP trajectory left C."))
+    elif verdict is False:
+        doc.para(B("A CBF-QP trajectory left C beyond the tolerance: the certificate and the simulation disagree; "
+                   "report this as a bug."))
+    doc.table([label for _, label in CLOSED_LOOP_COLUMNS],
+              [[_value_cell(row.get(key)) if key not in ("filter", "reference") else [C(str(row.get(key)))]
+                for key, _ in CLOSED_LOOP_COLUMNS] for row in loop.get("rows", [])],
+              "ll" + "r" * (len(CLOSED_LOOP_COLUMNS) - 2), small=True)
+    notes = loop.get("notes") or []
+    if notes:
+        doc.items([[T(n)] for n in notes])
+    if "closed_loop" in figure_names:
+        doc.figure("closed_loop", _figure_caption("closed_loop", cert), width="\\linewidth")
+
+
+# ----------------------------------------------------------------------------- closed-loop study
+
+
+def push_out_reference(system):
+    """Return u_des(t, x): the vertex of U that lowers h (the safe set's function) fastest, a desired input that leaves S."""
+    import numpy as np
+
+    V = np.asarray(system.inputs.vertices, dtype=float)
+
+    def u_des(t: float, x):
+        ev = system.evaluate(np.atleast_2d(x))
+        lg = np.einsum("ni,nij->nj", ev["grad_h"], ev["g"])  # L_g h (N, m)
+        return V[np.argmin(lg @ V.T, axis=1)]
+
+    return u_des
+
+
+def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int = 0, predictive: bool = True,
+                      predictive_count: int = 3, predictive_t_final: float = 2.5, dt: float = 0.02) -> tuple[dict, list]:
+    """Return (the certificate's ``closed_loop`` entry, the SimulationResults) for a barrier's closed loop.
+
+    Initial states uniform in C; desired inputs that leave S (push-out: the vertex lowering h fastest; the
+    standard reference of closed_loop_experiment); filters: CBF-QP (closed form for one input), the
+    predictive filter (on the first ``predictive_count`` states, push-out only: its IPOPT solves dominate
+    the time) and unfiltered u_des.  ``passed`` is True when no CBF-QP trajectory left C.
+    """
+    import time
+
+    import numpy as np
+
+    from pcbf_verify.filters import CBFQP, PredictiveFilter, Unfiltered
+    from pcbf_verify.filters.base import FilterInputError
+    from pcbf_verify.filters.simulate import BangBang, lecture_reference, sample_in_set, simulate
+
+    started = time.perf_counter()
+    system = barrier.system
+    rng = np.random.default_rng(seed)
+    try:
+        x0 = sample_in_set(system, barrier.h, count, rng)
+    except FilterInputError:
+        raise FilterInputError("the barrier's set C looks empty: no initial state for the closed loop") from None
+    references = {"push-out": "the vertex of U that lowers h fastest (leaves S without a filter)"}
+    refs = [("push-out", push_out_reference(system))]
+    try:
+        refs.append(("lecture", lecture_reference(system)))
+        references["lecture"] = "+u_max, -u_max, +u_max for 2 s each, then the stabilizing law"
+    except FilterInputError:
+        if system.inputs.is_box:
+            refs.append(("bang-bang", BangBang(system)))
+            references["bang-bang"] = "upper, lower, upper corner of the input box for 2 s each, then 0"
+    qp = CBFQP(barrier) if system.m == 1 else CBFQP(barrier, qp_backend="clarabel")
+    runs = []
+    for ref_name, ref in refs:
+        runs.append(simulate(system, qp, ref, x0, t_final, dt=dt, name=f"cbf_qp/{ref_name}"))
+        runs.append(simulate(system, Unfiltered(system), ref, x0, t_final, dt=dt, safety=barrier,
+                             name=f"unfiltered/{ref_name}"))
+    notes = ["cbf_qp: " + ("closed form (one input)" if system.m == 1 else "QP solved with Clarabel")
+             + "; it keeps C wherever the certified condition holds."]
+    if predictive:
+        pf = PredictiveFilter(barrier, horizon=10, dt=0.05, fallback=qp)
+        k = min(predictive_count, count)
+        runs.append(simulate(system, pf, refs[0][1], x0[:k], min(predictive_t_final, t_final), dt=pf.dt,
+                             name="predictive/push-out"))
+        notes.append(f"predictive: MPC, horizon 10, dt 0.05 s, terminal set C, on the first {k} initial states; it keeps "
+                     f"the sampled states in S, not C ({pf.failures} of {pf.solves} solves fell back to the CBF-QP).")
+    rows = []
+    for r in runs:
+        f = r.figures
+        filt, ref_name = r.name.split("/", 1)
+        rows.append({
+            "filter": filt, "reference": ref_name, "trajectories": f["trajectories"], "dt": f["dt"],
+            "t_final": float(r.t[-1]), "left_C": f["left_C"], "left_S": f["left_S"], "left_true_S": f["left_true_S"],
+            "min_h_theta": f["min_h_theta"], "min_h": f["min_h"], "mean_deviation": f["mean_deviation"],
+            "mean_step_ms": f["mean_step_ms"], "max_step_ms": f["max_step_ms"], "tolerance_C": f["tolerance_C"],
+            "tolerance_C_integration": f["tolerance_C_integration"], "tolerance_C_zoh": f["tolerance_C_zoh"],
+            "integration_error": f["integration_error_sum_max"], "steps_not_feasible": f["steps_not_feasible"],
+            "modes": f["modes"],
+        })
+    qp_rows = [row for row in rows if row["filter"] == "cbf_qp"]
+    entry = {
+        "trajectories": int(count), "seed": int(seed), "t_final": float(t_final), "references": references,
+        "rows": rows, "passed": bool(all(row["left_C"] == 0 for row in qp_rows)) if qp_rows else None,
+        "notes": notes, "seconds": time.perf_counter() - started,
+    }
+    return json_safe(entry), runs

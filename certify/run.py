@@ -45,6 +45,7 @@ class CertifyOptions:
     statistical_samples: int = 100_000
     beta: float = 1e-6
     seed: int = 0
+    disturbance: float | None = None  # D >= 0 bounds |grad h_theta . d|: adds the robust check on {h_theta >= -D/gamma}
 
     def validate(self) -> None:
         """Raise InputError with one line for an option a run cannot use."""
@@ -60,6 +61,10 @@ class CertifyOptions:
             raise InputError(f"statistical samples must be >= 1, got {self.statistical_samples!r}")
         if not (0 < self.beta < 1):
             raise InputError(f"beta must lie in (0, 1), got {self.beta!r}")
+        if self.disturbance is not None and not (
+            isinstance(self.disturbance, (int, float)) and math.isfinite(self.disturbance) and self.disturbance >= 0
+        ):
+            raise InputError(f"the disturbance bound D must be a finite number >= 0, got {self.disturbance!r}")
 
 
 @dataclass
@@ -75,6 +80,9 @@ class Certification:
     counterexamples: list[Counterexample]
     timings: dict[str, float]
     model_info: dict | None = None
+    robust: dict | None = None  # the robust claim (--disturbance), its own status; never changes the verdict
+    closed_loop: dict | None = None  # closed-loop study (certify.report.closed_loop_study), figures only
+    closed_loop_runs: list | None = None  # its SimulationResults, for figures (never serialized)
     created: str = field(default_factory=lambda: datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"))
 
     def check(self, name: str) -> CheckResult | None:
@@ -129,6 +137,9 @@ class Certification:
                 "seeds": {"seed": int(self.options.seed)},
                 "versions": versions(),
                 "created": self.created,
+                # Optional keys (schema version 1 allows them absent): only what was run is stated.
+                **({"robust": self.robust} if self.robust is not None else {}),
+                **({"closed_loop": self.closed_loop} if self.closed_loop is not None else {}),
             }
         )
 
@@ -169,7 +180,7 @@ def claim_text(barrier: Barrier, margin: float) -> str:
     system = barrier.system
     edge = [n for n, p in zip(system.state_names, system.periodic) if not p]
     text = (
-        f"For every state x in X = [{', '.join(f'{a:g}' for a in system.lo)}] x [{', '.join(f'{b:g}' for b in system.hi)}] "
+        f"For every state x in X = {' x '.join(f'[{a:g}, {b:g}]' for a, b in zip(system.lo, system.hi))} "
         f"(componentwise box) with h_theta(x) >= 0: max over the {len(system.inputs.vertices)} vertices v of U of "
         f"grad h_theta(x) . (f(x) + g(x) v) + {barrier.alpha.gamma:g} h_theta(x) >= {margin:g}"
     )
@@ -377,7 +388,84 @@ def certify_barrier(
         verdict, level, exit_code = "certified", "statistical", 0
     else:
         verdict, level, exit_code = "inconclusive", None, 3
+    robust = None
+    if options.disturbance is not None:
+        # After the verdict on purpose: the robust claim speaks of a larger set and must not move the nominal verdict.
+        robust_check = _run("robust", lambda: robust_proof(barrier, float(options.disturbance), options, progress), progress)
+        checks.append(robust_check)
+        robust = robust_section(barrier, float(options.disturbance), robust_check)
     timings = {"total": time.perf_counter() - t_start}
     for c in checks:
         timings[c.name] = float(c.seconds)
-    return Certification(barrier, options, checks, verdict, level, exit_code, counterexamples, timings, model_info)
+    return Certification(barrier, options, checks, verdict, level, exit_code, counterexamples, timings, model_info,
+                         robust=robust)
+
+
+def robust_level(barrier: Barrier, disturbance: float) -> float:
+    """Return the inflated level -D/gamma whose superlevel set a disturbance with |grad h_theta . d| <= D cannot leave."""
+    return -float(disturbance) / float(barrier.alpha.gamma)
+
+
+def robust_claim_text(barrier: Barrier, disturbance: float) -> str:
+    """The robust claim in words."""
+    level = robust_level(barrier, disturbance)
+    return (
+        f"For every state x in X with h_theta(x) >= {level:.6g} (= -D/gamma, D = {disturbance:g}): c(x) > 0, and "
+        f"h_theta < {level:.6g} on the faces of X along non-periodic states. Then a filter enforcing "
+        f"grad h_theta . (f + g u) + gamma h_theta >= 0 keeps {{h_theta >= {level:.6g}}} invariant under every "
+        f"disturbance d with |grad h_theta(x) . d| <= {disturbance:g}."
+    )
+
+
+def robust_proof(barrier: Barrier, disturbance: float, options: CertifyOptions, progress: Progress | None = None) -> CheckResult:
+    """Return the robust check: interval proof of c > 0 on {h_theta >= -D/gamma} and of the edge rule on that set."""
+    system = barrier.system
+    level = robust_level(barrier, disturbance)
+    base = {"disturbance": float(disturbance), "level": level, "gamma": float(barrier.alpha.gamma)}
+    prover = _load_prover() if system.n <= PROOF_MAX_DIM else None
+    if prover is None:
+        why = f"the interval proof is limited to n <= {PROOF_MAX_DIM} states (n = {system.n})" if system.n > PROOF_MAX_DIM \
+            else "the interval prover (certify.prove) is not installed"
+        return CheckResult("robust", "skipped", f"robust claim not checked: {why}", 0.0, base)
+    prove, prove_edge = prover
+    t0 = time.perf_counter()
+    # margin 0 on the enlarged set (docs/filters.md): c >= -D there would only give hdot_nominal >= 0 on its edge.
+    proof = prove(barrier, margin=0.0, level=level, max_boxes=int(options.proof_max_boxes),
+                  max_seconds=float(options.proof_max_seconds), progress=_stage_progress(progress, "robust"))
+    edge = None
+    if proof.status in ("passed", "inconclusive"):
+        edge = prove_edge(barrier, level=level, max_boxes=int(options.proof_max_boxes), max_seconds=float(options.proof_max_seconds))
+    parts = [proof] + ([edge] if edge is not None else [])
+    statuses = [p.status for p in parts]
+    if "failed" in statuses:
+        status = "failed"
+    elif "error" in statuses:
+        status = "error"
+    elif all(s == "passed" for s in statuses):
+        status = "passed"
+    else:
+        status = "inconclusive"
+    words = {"passed": "proved", "failed": "refuted", "inconclusive": "not decided within the budget",
+             "error": "not decided (a sub-check raised)"}
+    summary = (f"robust claim for D = {disturbance:g} on {{h_theta >= {level:.4g}}}: {words[status]}; "
+               f"condition: {proof.summary}" + (f"; edge: {edge.summary}" if edge is not None else "; edge: not run"))
+    figures = {**base, "proof": {"status": proof.status, **proof.figures}}
+    if edge is not None:
+        figures["edge"] = {"status": edge.status, **edge.figures}
+    artifacts = dict(proof.artifacts)
+    cex = list(proof.counterexamples) + (list(edge.counterexamples) if edge is not None else [])
+    return CheckResult("robust", status, summary, time.perf_counter() - t0, figures, cex, artifacts)
+
+
+def robust_section(barrier: Barrier, disturbance: float, check: CheckResult) -> dict:
+    """Return the certificate's ``robust`` entry: D, the inflated level, the status and the proof's figures."""
+    return {
+        "disturbance": float(disturbance),
+        "level": robust_level(barrier, disturbance),
+        "gamma": float(barrier.alpha.gamma),
+        "status": check.status,
+        "claim": robust_claim_text(barrier, disturbance),
+        "summary": check.summary,
+        "figures": dict(check.figures),
+        "counterexamples": [c.to_dict() for c in check.counterexamples],
+    }

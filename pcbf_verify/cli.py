@@ -134,6 +134,12 @@ def certify_parser() -> ArgumentParser:
     p.add_argument("--seed", type=_int_at_least(0), default=None, help="random seed (default 0)")
     p.add_argument("--system", metavar="REF", default=None,
                    help="trust and import the user system package.module:function that the model file refers to")
+    p.add_argument("--disturbance", metavar="D", type=_float_in(0.0), default=None,
+                   help="also prove the robust claim for disturbances with |grad h_theta . d| <= D: c > 0 on "
+                   "{h_theta >= -D/gamma} and the edge rule there (own status; the verdict is unchanged)")
+    p.add_argument("--closed-loop", action=argparse.BooleanOptionalAction, default=None,
+                   help="simulate the certified barrier under the CBF-QP, the predictive filter and unfiltered "
+                   "inputs and add the closed-loop section (default: on for certified 2-D models)")
     p.add_argument("--json", action="store_true", help="print the certificate JSON on stdout (and nothing else)")
     p.add_argument("--quiet", action="store_true", help="no progress bars and no summary line")
     return p
@@ -154,6 +160,7 @@ def certify_options(args: argparse.Namespace):
         "statistical_samples": args.samples,
         "beta": args.beta,
         "seed": args.seed,
+        "disturbance": args.disturbance,
     }
     kwargs: dict[str, Any] = {k: v for k, v in given.items() if v is not None}
     kwargs["accept_statistical"] = args.accept == "statistical"
@@ -251,6 +258,12 @@ def summary_line(cert: dict, seconds: float) -> str:
     if cov.get("coverage") is not None:
         leak = f" (leak {cov['leak']:.3g})" if cov.get("leak") is not None else ""
         parts.append(f"C covers {100 * cov['coverage']:.1f}% of the viability kernel{leak}")
+    robust = cert.get("robust")
+    if robust:
+        parts.append(f"robust claim (D = {robust['disturbance']:g}, set h_theta >= {robust['level']:.4g}): {robust['status']}")
+    loop = cert.get("closed_loop")
+    if loop and loop.get("passed") is not None:
+        parts.append("closed loop: " + ("no CBF-QP trajectory left C" if loop["passed"] else "a CBF-QP trajectory LEFT C"))
     parts.append(f"{seconds:.1f} s")
     return ", ".join(parts)
 
@@ -292,6 +305,7 @@ def _certify(argv: list[str] | None) -> int:
         certification = certify_barrier(loaded.barrier, options, model_info=info, progress=progress)
     finally:
         progress.close()
+    attach_closed_loop(certification, args.closed_loop, quiet=args.quiet, seed=options.seed)
     try:
         cert_path = write_report(certification, out_dir, barrier=loaded.barrier, history=loaded.history)
     except OSError as exc:
@@ -307,6 +321,32 @@ def _certify(argv: list[str] | None) -> int:
         line = summary_line(cert, time.perf_counter() - started) + f"; report in {cert_path}"
         print(line, file=sys.stderr if args.json else sys.stdout)
     return int(cert["exit_code"])
+
+
+def attach_closed_loop(certification, wanted: bool | None, quiet: bool = False, seed: int = 0) -> bool:
+    """Run the closed-loop study into ``certification`` when wanted (default: certified and 2-D); return whether it ran."""
+    system = certification.barrier.system
+    if wanted is False or (wanted is None and system.n != 2):
+        return False
+    if certification.verdict != "certified":
+        if wanted and not quiet:
+            print(f"pcbf-certify: note: no closed-loop section: the verdict is {certification.verdict}, and a "
+                  "simulation of an uncertified barrier would show nothing the certificate could stand on", file=sys.stderr)
+        return False
+    from certify.report import closed_loop_study
+
+    try:
+        certification.closed_loop, certification.closed_loop_runs = closed_loop_study(certification.barrier, seed=seed)
+    except InputError as exc:  # e.g. a certified but empty C: nothing to simulate, and the certificate still stands
+        if not quiet:
+            print(f"pcbf-certify: note: no closed-loop section: {_one_line(str(exc))}", file=sys.stderr)
+        return False
+    except Exception as exc:  # the simulation is evidence beside the proof: its failure must not cost the certificate
+        print(f"pcbf-certify: warning: the closed-loop study failed ({_one_line(f'{type(exc).__name__}: {exc}')[:300]}); "
+              "the report has no closed-loop section", file=sys.stderr)
+        return False
+    certification.timings["closed_loop"] = float(certification.closed_loop["seconds"])
+    return True
 
 
 def certify_main(argv: list[str] | None = None) -> int:
