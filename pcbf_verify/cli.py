@@ -325,6 +325,10 @@ def _certify(argv: list[str] | None) -> int:
 
 def attach_closed_loop(certification, wanted: bool | None, quiet: bool = False, seed: int = 0) -> bool:
     """Run the closed-loop study into ``certification`` when wanted (default: certified and 2-D); return whether it ran."""
+    from certify.run import Certification
+
+    if not isinstance(certification, Certification):  # only a real run carries (and serializes) the section
+        return False
     system = certification.barrier.system
     if wanted is False or (wanted is None and system.n != 2):
         return False
