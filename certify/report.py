@@ -675,8 +675,8 @@ def _robust_block(doc: Doc, cert: dict, figure_names: list[str], placed: set[str
              T(" This status is separate from the verdict above, which speaks of C only."))
     doc.para(T(robust["claim"]))
     doc.para(T("Why margin 0 on the inflated set: with x' = f + g u + d and |∇"), H_THETA, T(" · d| ≤ D, a filter that "
-               "enforces the condition gives ḣ ≥ −γ h − D, so {"), H_THETA, T(" ≥ −D/γ} is invariant provided the "
-               "constraint is feasible there, i.e. c ≥ 0 on that set. c ≥ −D would only give a nominal ḣ ≥ 0 on its "
+               "enforces the condition gives dh/dt ≥ −γ h − D, so {"), H_THETA, T(" ≥ −D/γ} is invariant provided the "
+               "constraint is feasible there, i.e. c ≥ 0 on that set. c ≥ −D would only give a nominal dh/dt ≥ 0 on its "
                "edge, which the disturbance can push below 0."))
     rows = [["disturbance bound D", [N(robust["disturbance"])]], ["gamma", [N(robust["gamma"])]],
             ["inflated level −D/γ", [N(robust["level"])]], ["status", [B(robust["status"])]]]
@@ -699,9 +699,9 @@ def _robust_block(doc: Doc, cert: dict, figure_names: list[str], placed: set[str
 
 
 CLOSED_LOOP_COLUMNS = (
-    ("filter", "filter"), ("reference", "u_des"), ("trajectories", "N"), ("dt", "dt"), ("left_C", "left C"),
-    ("left_S", "left S"), ("min_h_theta", "min h_theta"), ("mean_deviation", "mean |u - u_des|"),
-    ("mean_step_ms", "ms/step"), ("tolerance_C", "tol C"), ("integration_error", "int. error E"),
+    ("run", "filter / u_des"), ("trajectories", "N"), ("dt", "dt"), ("left_C", "left C"),
+    ("left_S", "left S"), ("min_h_theta", "min h_θ"), ("mean_deviation", "dev"), ("mean_step_ms", "ms"),
+    ("tolerance_C", "tol"), ("integration_error", "E"),
 )
 
 
@@ -725,14 +725,19 @@ def _closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
         doc.para(B("A CBF-QP trajectory left C beyond the tolerance: the certificate and the simulation disagree; "
                    "report this as a bug."))
     doc.table([label for _, label in CLOSED_LOOP_COLUMNS],
-              [[_value_cell(row.get(key)) if key not in ("filter", "reference") else [C(str(row.get(key)))]
+              [[[T(f"{row.get('filter')}/{row.get('reference')}")] if key == "run" else _value_cell(row.get(key))
                 for key, _ in CLOSED_LOOP_COLUMNS] for row in loop.get("rows", [])],
-              "ll" + "r" * (len(CLOSED_LOOP_COLUMNS) - 2), small=True)
+              "l" + "r" * (len(CLOSED_LOOP_COLUMNS) - 1), small=True)
+    doc.para(T("Columns: N trajectories, step dt [s], fractions that left C and S, the smallest "), H_THETA,
+             T(" met, dev = mean |u − u_des|, ms = mean time per step [ms], tol = the largest tolerance below 0 used for C, "
+               "E = the largest summed RK4 error estimate along a trajectory."))
     notes = loop.get("notes") or []
     if notes:
         doc.items([[T(n)] for n in notes])
     if "closed_loop" in figure_names:
-        doc.figure("closed_loop", _figure_caption("closed_loop", cert), width="\\linewidth")
+        # Several rows of panels: cap the height so the float fits a page.
+        doc.figure("closed_loop", _figure_caption("closed_loop", cert),
+                   width="\\linewidth,height=0.8\\textheight,keepaspectratio")
 
 
 # ----------------------------------------------------------------------------- closed-loop study
