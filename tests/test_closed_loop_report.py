@@ -125,3 +125,8 @@ def test_closed_loop_study_is_seeded():
     b, _ = closed_loop_study(barrier, count=2, t_final=0.5, predictive=False, seed=3)
     strip = lambda e: [{k: v for k, v in r.items() if "ms" not in k} for r in e["rows"]]  # noqa: E731
     assert strip(a) == strip(b)
+
+
+def test_claim_text_writes_the_box_per_state(certified_with_loop):
+    text = certified_with_loop.to_dict()["claim"]["text"]
+    assert "X = [-6, 6] x [-6, 6] " in text and "[-6, -6]" not in text
