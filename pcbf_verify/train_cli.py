@@ -123,6 +123,23 @@ def make_progress(total: int, enabled: bool, desc: str):
     return bar, callback
 
 
+def _limit_torch_threads() -> None:
+    """One intra-op thread unless PCBF_TORCH_THREADS says otherwise.
+
+    The networks are small: on 2 cores a second thread buys little and, on a loaded
+    machine, makes each small matmul many times slower.
+    """
+    import os
+
+    import torch
+
+    try:
+        threads = int(os.environ.get("PCBF_TORCH_THREADS", "1"))
+    except ValueError:
+        raise InputError("PCBF_TORCH_THREADS must be an integer") from None
+    torch.set_num_threads(max(threads, 1))
+
+
 def _config_from_args(args):
     from learner.train import TrainConfig
 
@@ -158,6 +175,7 @@ def run(argv=None) -> int:
 
     args = build_parser().parse_args(argv)
     config = _config_from_args(args)
+    _limit_torch_threads()
     system = get_system(args.system, dict(args.param))
     output = Path(args.output)
     if output.exists() and output.is_dir():
