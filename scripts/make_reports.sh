@@ -56,6 +56,7 @@ for system in ${PCBF_SYSTEMS:-double_integrator inverted_pendulum}; do
     echo "make_reports: pdflatex not found; appendix.pdf not built (apt-get install texlive-latex-base texlive-latex-recommended lmodern)" >&2
   fi
   cp "$model" "$out/model.pt"
+  chmod -R u=rwX,go=rX "$out"  # the work folder is private (mktemp); the committed report is for everyone
   rm -rf "$DEST/$system.new"
   cp -r "$out" "$DEST/$system.new"
   rm -rf "$DEST/$system"
