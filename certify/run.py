@@ -403,7 +403,7 @@ def certify_barrier(
 
 def robust_level(barrier: Barrier, disturbance: float) -> float:
     """Return the inflated level -D/gamma whose superlevel set a disturbance with |grad h_theta . d| <= D cannot leave."""
-    return -float(disturbance) / float(barrier.alpha.gamma)
+    return -float(disturbance) / float(barrier.alpha.gamma) if disturbance > 0 else 0.0  # no "-0" in the claim
 
 
 def robust_claim_text(barrier: Barrier, disturbance: float) -> str:
