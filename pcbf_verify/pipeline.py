@@ -48,6 +48,8 @@ class LoopConfig:
     neighbours: int = 16
     neighbour_radius: float = 0.01  # as a fraction of the width of X per state
     margin_growth: float = 1.5  # the training margin grows after an inconclusive proof
+    expand_iterations: int = 0  # after a certified round: Pareto steps that try to grow C (0: stop at the first certificate)
+    expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
 
     def __post_init__(self):
         if self.rounds < 1 or self.fast_grid < 2 or self.starts < 0 or self.finetune_iterations < 1:
@@ -80,7 +82,8 @@ class LoopResult:
     output: Path | None = None
 
     def summary_line(self) -> str:
-        best = next((r for r in reversed(self.rounds) if r.certified), self.rounds[-1] if self.rounds else None)
+        certified = [r for r in self.rounds if r.certified]
+        best = max(certified, key=lambda r: r.area_C) if certified else (self.rounds[-1] if self.rounds else None)
         cov = f", coverage {100 * best.coverage:.1f}% of the kernel" if best is not None and best.coverage is not None else ""
         area = f", area of C {best.area_C:.3f}" if best is not None else ""
         state = "certified (sound)" if self.certified else "not certified"
@@ -206,7 +209,9 @@ def run_loop(
                 "coverage": record.coverage,
                 "round": index,
             }
-        if not certified:
+        if certified and loop.expand_iterations > 0:
+            _expand(trainer, loop, verbose, index)
+        elif not certified:
             hard = [np.array([c.x for c in found])] if found else []
             if proof is not None and proof.status == "inconclusive":
                 hard.append(_box_centres(proof.artifacts.get("undecided")))
@@ -231,13 +236,27 @@ def run_loop(
             f"proof {record.proof}, edge {record.edge} ({record.seconds:.1f} s)",
         )
         _save(output, trainer, config, records, best, train_margin, loop, time.perf_counter() - start)
-        if certified:
+        if certified and loop.expand_iterations == 0:
             break
     result_barrier = trainer.barrier
     if best is not None:
         result_barrier = copy.deepcopy(trainer.barrier)
         result_barrier.mlp.load_state_dict(best["state_dict"])
     return LoopResult(system, result_barrier, best is not None, records, time.perf_counter() - start, output)
+
+
+def _expand(trainer: Trainer, loop: LoopConfig, verbose: bool, index: int) -> None:
+    """Try to grow a certified set: lower the volume band and take Pareto steps (the next round checks)."""
+    if trainer.eps_ub is not None:
+        trainer.eps_ub *= loop.expand_eps_factor
+        trainer.eps_lb *= loop.expand_eps_factor
+    bar = _progress_bar(loop.expand_iterations, verbose, f"round {index} expand")
+    try:
+        for i in range(loop.expand_iterations):
+            info = trainer.step("pareto")
+            bar.callback(i + 1, loop.expand_iterations, {"phase": "expand", **info})
+    finally:
+        bar.close()
 
 
 def _resume(output: Path, system: ControlAffineSystem, config: TrainConfig):
