@@ -100,6 +100,8 @@ exit codes:
   4  internal error (a bug in pcbf-verify, printed with its traceback; not a verdict)
   130 interrupted
 
+The exit code follows the nominal claim only: the robust claim of --disturbance has its own status
+(check "robust", key "robust" in certificate.json), and the closed-loop section is simulation evidence.
 The report folder holds certificate.json, appendix.md, appendix.tex, junit.xml and figures/;
 it is written atomically and only replaces an earlier report folder.
 Progress bars go to stderr, off when stderr is not a terminal or CI is set.
