@@ -466,6 +466,20 @@ def _vector(x) -> str:
     return "(" + ", ".join(f"{float(v):.4g}" for v in x) + ")"
 
 
+def empty_set_note(cert: dict) -> str | None:
+    """Return a warning when a certified C is empty (the claim then holds vacuously), else None."""
+    if cert.get("verdict") != "certified":
+        return None
+    for check in cert.get("checks", []):
+        f = check.get("figures") or {}
+        if check.get("name") == "proof" and check.get("status") == "passed" and f.get("proved_volume") == 0 \
+                and not f.get("undecided_volume"):
+            return "C is empty: the proof found every box of X outside C, so the claim holds vacuously and protects nothing"
+        if check.get("name") == "statistical" and check.get("status") == "passed" and f.get("samples") == 0:
+            return "C is empty: no sample of C was found, so the claim holds vacuously and protects nothing"
+    return None
+
+
 def _verdict_block(doc: Doc, cert: dict) -> None:
     verdict, level = cert["verdict"], cert.get("level")
     cex = cert.get("counterexamples", [])
@@ -493,6 +507,9 @@ def _verdict_block(doc: Doc, cert: dict) -> None:
         doc.para(B("Verdict: inconclusive."),
                  T(" Nothing was refuted and nothing was proved within the budget. This is not a certificate: the "
                    "claim below is neither shown nor refuted."))
+    empty = empty_set_note(cert)
+    if empty:
+        doc.para(B(f"Warning: {empty}."))
     doc.para(T("Exit code of pcbf-certify: "), N(cert.get("exit_code")), T(". Created "), T(cert.get("created", "?")), T("."))
 
 

@@ -253,6 +253,11 @@ def summary_line(cert: dict, seconds: float) -> str:
     """Return the one-line summary: verdict, level, counterexamples, coverage and leak where known, wall time."""
     head = cert["verdict"] + (f" (level {cert['level']})" if cert.get("level") else "")
     parts = [f"pcbf-certify: {head}"]
+    from certify.report import empty_set_note
+
+    empty = empty_set_note(cert)
+    if empty:
+        parts.append("WARNING: " + empty.split(":")[0])
     cex = cert.get("counterexamples") or []
     if cex:
         parts.append(f"{len(cex)} counterexample(s), worst c = {min(c['c'] for c in cex):.3g}")

@@ -130,3 +130,22 @@ def test_closed_loop_study_is_seeded():
 def test_claim_text_writes_the_box_per_state(certified_with_loop):
     text = certified_with_loop.to_dict()["claim"]["text"]
     assert "X = [-6, 6] x [-6, 6] " in text and "[-6, -6]" not in text
+
+
+def test_empty_C_is_certified_vacuously_and_says_so(tmp_path, certified_with_loop):
+    """h_theta = -1 - |x|^2 < 0 everywhere: the claim holds vacuously; report and summary must warn, no closed loop."""
+    import casadi as ca
+
+    from certify.report import empty_set_note
+    from pcbf_verify.barrier import AnalyticBarrier
+
+    system = get_system("double_integrator")
+    barrier = AnalyticBarrier(system, -1 - ca.sumsqr(system.x), name="empty")
+    certification = certify_barrier(barrier, CertifyOptions(grid=50, starts=2, proof_max_seconds=10))
+    cert = certification.to_dict()
+    assert cert["verdict"] == "certified" and "C is empty" in empty_set_note(cert)
+    assert "WARNING: C is empty" in summary_line(cert, 0.0)
+    assert not attach_closed_loop(certification, None, quiet=True)  # nothing to simulate: no section, no crash
+    out = write_report(certification, tmp_path / "r")
+    assert "Warning: C is empty" in (out / "appendix.md").read_text()
+    assert empty_set_note(certified_with_loop.to_dict()) is None
