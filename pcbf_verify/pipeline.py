@@ -70,6 +70,7 @@ class RoundRecord:
     undecided_boxes: int
     certified: bool
     train_margin: float
+    counterexample_points: list = field(default_factory=list)  # up to 50, for the report and the tests
 
 
 @dataclass
@@ -129,9 +130,21 @@ def _loop_state(trainer: Trainer, records: list, best: dict | None, train_margin
         "hard_set": trainer.hard_x.clone(),
         "train_margin": float(train_margin),
         "generator_state": trainer.generator.get_state(),
-        "optimizer": trainer.optimizer.state_dict(),
+        "optimizer": _optimizer_state(trainer.optimizer),
         "best": best,
     }
+
+
+def _optimizer_state(optimizer) -> dict:
+    """The optimizer's state with list positions for its integer keys (the model file keeps str keys only)."""
+    sd = optimizer.state_dict()
+    order = sorted(sd["state"])
+    return {"param_groups": sd["param_groups"], "state": [sd["state"][k] for k in order], "keys": order}
+
+
+def _optimizer_state_back(saved: dict) -> dict:
+    groups = [{**g, "betas": tuple(g["betas"])} if "betas" in g else g for g in saved["param_groups"]]
+    return {"param_groups": groups, "state": {int(k): v for k, v in zip(saved["keys"], saved["state"])}}
 
 
 def _save(output: Path, trainer: Trainer, config: TrainConfig, records, best, train_margin, loop, seconds) -> None:
@@ -168,7 +181,6 @@ def run_loop(
     records: list[RoundRecord] = []
     best: dict | None = None
     train_margin = config.margin
-    rng = np.random.default_rng(config.seed + 1)
     if resume:
         trainer, records, best, train_margin, elapsed = _resume(output, system, config)
         start -= elapsed
@@ -201,6 +213,7 @@ def run_loop(
             undecided_boxes=int(proof.figures.get("undecided_boxes", 0)) if proof is not None else 0,
             certified=certified,
             train_margin=train_margin,
+            counterexample_points=[list(map(float, c.x)) for c in found[:50]],
         )
         if certified and (best is None or record.area_C > best["area_C"]):
             best = {
@@ -217,6 +230,7 @@ def run_loop(
                 hard.append(_box_centres(proof.artifacts.get("undecided")))
                 train_margin *= loop.margin_growth
             points = np.concatenate([h for h in hard if h.size]) if any(h.size for h in hard) else np.zeros((0, system.n))
+            rng = np.random.default_rng([config.seed, index])  # per round, so a resumed run draws the same clouds
             trainer.add_hard_points(neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng))
             trainer.config.margin = train_margin
             bar = _progress_bar(loop.finetune_iterations, verbose, f"round {index} fine-tune")
@@ -278,7 +292,7 @@ def _resume(output: Path, system: ControlAffineSystem, config: TrainConfig):
     if isinstance(hard, torch.Tensor) and len(hard):
         trainer.add_hard_points(hard.numpy())
     try:
-        trainer.optimizer.load_state_dict(state["optimizer"])
+        trainer.optimizer.load_state_dict(_optimizer_state_back(state["optimizer"]))
         trainer.generator.set_state(state["generator_state"])
     except (KeyError, ValueError, RuntimeError, TypeError) as exc:
         raise InputError(f"{output}: loop state is damaged ({exc})") from None

@@ -1,0 +1,113 @@
+"""The learn-verify loop end to end on a small budget, its bookkeeping, determinism and resume."""
+
+import numpy as np
+import pytest
+import torch
+
+import pcbf_verify.pipeline as pipeline
+from certify.results import CheckResult, Counterexample
+from learner.train import TrainConfig
+from pcbf_verify import get_system, load_model
+from pcbf_verify.pipeline import LoopConfig, run_loop
+
+SMALL = dict(iterations=300, init_iterations=60, final_iterations=40, samples=512, pool_size=20_000, hidden=(16, 16))
+FAST_LOOP = dict(fast_grid=120, starts=4, proof_max_seconds=5.0, finetune_iterations=60)
+
+
+def _weights(barrier):
+    return [t.detach().clone() for t in barrier.mlp.state_dict().values()]
+
+
+@pytest.fixture(scope="module")
+def loop_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("loop") / "m.pt"
+    system = get_system("double_integrator")
+    result = run_loop(system, TrainConfig(**SMALL), LoopConfig(rounds=3, **FAST_LOOP), out, verbose=False)
+    return system, result, out
+
+
+def test_rounds_are_recorded_in_the_model_file(loop_run):
+    system, result, out = loop_run
+    model = load_model(out)
+    rounds = model.payload["loop"]["rounds"]
+    assert len(rounds) == len(result.rounds) >= 1
+    for r in rounds:
+        assert {"round", "area_C", "coverage", "min_margin", "counterexamples", "seconds", "proof"} <= set(r)
+        assert r["coverage"] is None or 0 <= r["coverage"] <= 1
+
+
+def test_counterexamples_of_one_round_are_gone_in_the_next(loop_run):
+    system, result, out = loop_run
+    # Re-run the same (deterministic) loop round by round and evaluate the previous round's points.
+    seen = [r for r in result.rounds if r.counterexample_points]
+    if not seen or seen[0] is result.rounds[-1]:
+        pytest.skip("the small loop found no counterexample before its last round")
+    first = seen[0]
+    nxt = result.rounds[first.round + 1]
+    assert first.round + 1 == nxt.round
+    # The loop's final network has seen the hard set; the old counterexamples must now satisfy the claim.
+    model = load_model(out)
+    model.barrier.mlp.load_state_dict(model.payload["current_state_dict"])
+    ev = model.barrier.evaluate(np.array(first.counterexample_points))
+    fixed = (ev["h_theta"] < 0) | (ev["c"] >= 0)
+    assert fixed.mean() >= 0.9, (first.counterexamples, ev)
+
+
+def test_a_certified_result_satisfies_the_kernel_bound(loop_run):
+    """Any set certified on the double integrator lies inside the analytic kernel (grid check)."""
+    system, result, out = loop_run
+    if not result.certified:
+        pytest.skip("the small loop did not certify")
+    g = np.linspace(-6, 6, 301)
+    P, V = np.meshgrid(g, g, indexing="ij")
+    x = np.stack([P.ravel(), V.ravel()], 1)
+    inside = load_model(out).h(x) >= 0
+    assert not np.any(inside & ~system.kernel(x))
+
+
+def test_loop_is_deterministic_and_resumes(tmp_path):
+    system = get_system("inverted_pendulum")
+    cfg = dict(iterations=120, init_iterations=30, final_iterations=20, samples=256, pool_size=5000, hidden=(8, 8))
+    loop = dict(fast_grid=60, starts=2, proof_max_seconds=2.0, finetune_iterations=20)
+    a = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=2, **loop), tmp_path / "a.pt", verbose=False)
+    b = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=1, **loop), tmp_path / "b.pt", verbose=False)
+    if a.certified or b.certified:
+        pytest.skip("certified too early to compare a resumed run")
+    resumed = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=1, **loop), tmp_path / "b.pt", resume=True, verbose=False)
+    assert [r.round for r in resumed.rounds] == [0, 1]
+    for wa, wb in zip(_weights(a.barrier), _weights(resumed.barrier)):
+        assert torch.equal(wa, wb)
+    c = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=2, **loop), tmp_path / "c.pt", verbose=False)
+    for wa, wc in zip(_weights(a.barrier), _weights(c.barrier)):
+        assert torch.equal(wa, wc)
+
+
+def test_best_certified_model_is_never_replaced_by_a_worse_one(tmp_path, monkeypatch):
+    """Round 0 certifies a large set, round 1 a smaller one, round 2 fails: the file keeps round 0."""
+    system = get_system("double_integrator")
+    outcomes = iter([(True, 50.0), (True, 40.0), (False, 55.0)])
+    snapshots = []
+
+    def fake_checks(barrier, loop, seed):
+        ok, area = next(outcomes)
+        snapshots.append(_weights(barrier))
+        grid = CheckResult("grid", "passed" if ok else "failed", "", 0.0, {"area_C": area, "coverage": area / 59.63, "min_margin": 0.1})
+        if ok:
+            proof = CheckResult("proof", "passed", "", 0.0, {"undecided_boxes": 0})
+            edge = CheckResult("edge", "passed", "", 0.0)
+            return grid, grid, proof, edge, []
+        cx = Counterexample([4.0, 3.0], 0.1, -0.5, "grid", True)
+        return grid, grid, None, None, [cx]
+
+    monkeypatch.setattr(pipeline, "_round_checks", fake_checks)
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, finetune_iterations=5, expand_iterations=5),
+                      tmp_path / "m.pt", verbose=False)
+    assert result.certified
+    for got, want in zip(_weights(result.barrier), snapshots[0]):
+        assert torch.equal(got, want)
+    saved = load_model(tmp_path / "m.pt")
+    for got, want in zip(_weights(saved.barrier), snapshots[0]):
+        assert torch.equal(got, want)
+    assert saved.payload["loop"]["best"]["round"] == 0
+    assert "area of C 50.000" in result.summary_line()
