@@ -1,0 +1,113 @@
+"""Learn-verify loop benchmark: method x sampling on the 2-D kernel systems, then the full certification.
+
+For each run: certified or not (level sound), coverage vol(C∩K)/vol(K) and leak on a 1000 x 1000
+grid, rounds, loop wall time; then `certify_barrier` with the defaults of `pcbf-certify`
+(1000 x 1000 grid, 100 IPOPT starts, interval proof) with every check's wall time and throughput.
+
+Run: python benchmarks/bench_loop.py [--systems ...] [--methods ...] [--samplings ...] [--out benchmarks/results]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from benchmarks.bench_train import grid_quality  # noqa: E402
+from benchmarks.machine import machine, machine_line  # noqa: E402
+from certify.run import CertifyOptions, certify_barrier  # noqa: E402
+from learner.train import TrainConfig  # noqa: E402
+from pcbf_verify import get_system  # noqa: E402
+from pcbf_verify.pipeline import LoopConfig, run_loop  # noqa: E402
+
+
+def certification_row(barrier) -> dict:
+    start = time.perf_counter()
+    cert = certify_barrier(barrier, CertifyOptions())
+    total = time.perf_counter() - start
+    row = {"verdict": cert.verdict, "level": cert.level, "certify_seconds": total}
+    for check in cert.checks:
+        row[f"{check.name}_seconds"] = check.seconds
+        if check.name == "grid":
+            row["grid_points_per_second"] = check.figures.get("points", 0) / max(check.seconds, 1e-9)
+        if check.name == "nlp":
+            row["nlp_starts"] = check.figures.get("starts")
+            row["nlp_failed"] = check.figures.get("failed_solves")
+        if check.name == "proof":
+            row["proof_boxes"] = check.figures.get("boxes_evaluated")
+            row["proof_boxes_per_second"] = check.figures.get("boxes_per_second")
+            row["proof_c_lower_bound"] = check.figures.get("c_lower_bound")
+    return row
+
+
+def run(systems, methods, samplings, rounds: int) -> list[dict]:
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in systems:
+            system = get_system(name)
+            for method in methods:
+                for sampling in samplings:
+                    out = Path(tmp) / f"{name}-{method}-{sampling}.pt"
+                    start = time.perf_counter()
+                    result = run_loop(system, TrainConfig(method=method, sampling=sampling), LoopConfig(rounds=rounds), out, verbose=False)
+                    seconds = time.perf_counter() - start
+                    row = {
+                        "system": name, "method": method, "sampling": sampling, "loop_certified": result.certified,
+                        "rounds": len(result.rounds), "loop_seconds": seconds, **grid_quality(result.barrier),
+                    }
+                    row.update(certification_row(result.barrier))
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+    return rows
+
+
+def markdown(rows: list[dict], info: dict) -> str:
+    lines = [
+        "# Learn-verify loop and certification benchmark",
+        "",
+        f"Machine: {machine_line(info)}. Command: `python benchmarks/bench_loop.py`. Defaults of `pcbf-train --rounds 6` "
+        "and of `pcbf-certify`; seed 0; one torch thread. Coverage and leak on a 1000 x 1000 grid against the analytic kernel.",
+        "",
+        "| system | method | sampling | loop: certified (sound) | rounds | loop s | coverage | leak | pcbf-certify verdict | certify s | grid s (points/s) | nlp s (100 starts) | proof s (boxes) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in rows:
+        verdict = r["verdict"] + (f" ({r['level']})" if r.get("level") else "")
+        proof = f"{r.get('proof_seconds', float('nan')):.1f} ({r.get('proof_boxes', 'n/a')})" if "proof_seconds" in r else "not run"
+        lines.append(
+            f"| {r['system']} | {r['method']} | {r['sampling']} | {'yes' if r['loop_certified'] else 'no'} | {r['rounds']} | "
+            f"{r['loop_seconds']:.1f} | {100 * r['coverage']:.2f}% | {100 * r['leak']:.3f}% | {verdict} | {r['certify_seconds']:.1f} | "
+            f"{r['grid_seconds']:.1f} ({r['grid_points_per_second']:.3g}) | {r.get('nlp_seconds', float('nan')):.1f} | {proof} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--systems", nargs="+", default=["double_integrator", "inverted_pendulum"])
+    p.add_argument("--methods", nargs="+", default=["pareto", "linear"])
+    p.add_argument("--samplings", nargs="+", default=["inside", "boundary"])
+    p.add_argument("--rounds", type=int, default=6)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    args = p.parse_args(argv)
+    torch.set_num_threads(1)
+    info = machine()
+    rows = run(args.systems, args.methods, args.samplings, args.rounds)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "loop.json").write_text(json.dumps({"machine": info, "rows": rows}, indent=2))
+    (out / "loop.md").write_text(markdown(rows, info))
+    print(markdown(rows, info))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
