@@ -162,16 +162,21 @@ class Trainer:
         self.hard_x = torch.cat([self.hard_x, new])
         self.hard_values = {k: torch.as_tensor(v) for k, v in self.system.evaluate(self.hard_x.numpy()).items()}
 
-    def _feasibility_batch(self, x_s, v_s):
+    def _feasibility_batches(self, x_s, v_s) -> list[tuple[torch.Tensor, dict, float]]:
+        """(points, system values, exit weight) for the feasibility loss: samples, then the hard set.
+
+        Boundary samples lie on {h_theta = 0}, where pushing them out of C only shrinks C,
+        so the boundary baseline trains them with the hinge alone, as Liu et al. do.
+        """
         cfg = self.config
         if cfg.sampling == "boundary":
             x, v = boundary_points(self.barrier, self.pool, cfg.boundary_samples, self.generator)
+            batches = [(x, v, 0.0)]
         else:
-            x, v = x_s, v_s
+            batches = [(x_s, v_s, cfg.exit_weight)]
         if len(self.hard_x):
-            x = torch.cat([x, self.hard_x])
-            v = {k: torch.cat([v[k], self.hard_values[k]]) for k in v}
-        return x, v
+            batches.append((self.hard_x, self.hard_values, cfg.exit_weight))
+        return batches
 
     def losses(self):
         cfg = self.config
@@ -183,8 +188,8 @@ class Trainer:
             loss_vol = volume_loss(self.barrier, x_s[inside])
         else:
             loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp)
-        x_f, v_f = self._feasibility_batch(x_s, v_s)
-        hinge, counted, c = feasibility_terms(self.barrier, x_f, v_f, cfg.margin, cfg.band, cfg.exit_weight)
+        parts = [feasibility_terms(self.barrier, x, v, cfg.margin, cfg.band, w) for x, v, w in self._feasibility_batches(x_s, v_s)]
+        hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
         loss_feas = hinge.sum() / max(int(counted.sum()), 1)
         stats = {
             "volume_fraction": float(inside.double().mean()),

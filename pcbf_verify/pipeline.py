@@ -147,12 +147,11 @@ def _optimizer_state_back(saved: dict) -> dict:
     return {"param_groups": groups, "state": {int(k): v for k, v in zip(saved["keys"], saved["state"])}}
 
 
-def _save(output: Path, trainer: Trainer, config: TrainConfig, records, best, train_margin, loop, seconds) -> None:
-    barrier = trainer.barrier
-    if best is not None:
-        # The file holds the best certified network; the loop state lets a resume continue training.
-        barrier = copy.deepcopy(trainer.barrier)
-        barrier.mlp.load_state_dict(best["state_dict"])
+def _save(output: Path, trainer: Trainer, config: TrainConfig, records, best, train_margin, loop, seconds, checked_state) -> None:
+    # The file holds the best certified network, else the network the last round checked (the one
+    # its record describes), never an unchecked fine-tune; the loop state lets a resume continue.
+    barrier = copy.deepcopy(trainer.barrier)
+    barrier.mlp.load_state_dict(best["state_dict"] if best is not None else checked_state)
     training = {**config.to_dict(), "seconds": seconds, "system": trainer.system.reference}
     extra = {
         "hard_set": trainer.hard_x.clone(),
@@ -215,6 +214,7 @@ def run_loop(
             train_margin=train_margin,
             counterexample_points=[list(map(float, c.x)) for c in found[:50]],
         )
+        checked_state = {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()}
         if certified and (best is None or record.area_C > best["area_C"]):
             best = {
                 "state_dict": {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()},
@@ -249,13 +249,12 @@ def run_loop(
             f"  round {index}: area {record.area_C:.3f}{cov}, min c {mm}, counterexamples {record.counterexamples}, "
             f"proof {record.proof}, edge {record.edge} ({record.seconds:.1f} s)",
         )
-        _save(output, trainer, config, records, best, train_margin, loop, time.perf_counter() - start)
+        _save(output, trainer, config, records, best, train_margin, loop, time.perf_counter() - start, checked_state)
         if certified and loop.expand_iterations == 0:
             break
     result_barrier = trainer.barrier
-    if best is not None:
-        result_barrier = copy.deepcopy(trainer.barrier)
-        result_barrier.mlp.load_state_dict(best["state_dict"])
+    if best is not None or records:
+        result_barrier = load_model(output, system=system).barrier if output.exists() else trainer.barrier
     return LoopResult(system, result_barrier, best is not None, records, time.perf_counter() - start, output)
 
 
