@@ -9,7 +9,6 @@ Run: python benchmarks/bench_loop.py [--systems ...] [--methods ...] [--sampling
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import tempfile
@@ -22,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.bench_train import grid_quality  # noqa: E402
-from benchmarks.machine import machine, machine_line  # noqa: E402
+from benchmarks.machine import benchmark_parser, machine, machine_line, write_results  # noqa: E402
 from certify.run import CertifyOptions, certify_barrier  # noqa: E402
 from learner.train import TrainConfig  # noqa: E402
 from pcbf_verify import get_system  # noqa: E402
@@ -91,21 +90,13 @@ def markdown(rows: list[dict], info: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--systems", nargs="+", default=["double_integrator", "inverted_pendulum"])
-    p.add_argument("--methods", nargs="+", default=["pareto", "linear"])
-    p.add_argument("--samplings", nargs="+", default=["inside", "boundary"])
+    p = benchmark_parser(__doc__, str(ROOT / "benchmarks" / "results"))
     p.add_argument("--rounds", type=int, default=6)
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     info = machine()
     rows = run(args.systems, args.methods, args.samplings, args.rounds)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "loop.json").write_text(json.dumps({"machine": info, "rows": rows}, indent=2))
-    (out / "loop.md").write_text(markdown(rows, info))
-    print(markdown(rows, info))
+    write_results(args.out, "loop", info, rows, markdown(rows, info))
     return 0
 
 

@@ -8,7 +8,6 @@ Run: python benchmarks/bench_train.py [--systems double_integrator inverted_pend
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -20,7 +19,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from benchmarks.machine import machine, machine_line  # noqa: E402
+from benchmarks.machine import benchmark_parser, machine, machine_line, write_results  # noqa: E402
 from certify.grid import FastEvaluator  # noqa: E402
 from learner.train import TrainConfig, Trainer  # noqa: E402
 from pcbf_verify import get_system  # noqa: E402
@@ -90,21 +89,13 @@ def markdown(rows: list[dict], info: dict) -> str:
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--systems", nargs="+", default=["double_integrator", "inverted_pendulum"])
-    p.add_argument("--methods", nargs="+", default=["pareto", "linear"])
-    p.add_argument("--samplings", nargs="+", default=["inside", "boundary"])
+    p = benchmark_parser(__doc__, str(ROOT / "benchmarks" / "results"))
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     info = machine()
     rows = run(args.systems, args.methods, args.samplings, args.seed)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "train.json").write_text(json.dumps({"machine": info, "rows": rows}, indent=2))
-    (out / "train.md").write_text(markdown(rows, info))
-    print(markdown(rows, info))
+    write_results(args.out, "train", info, rows, markdown(rows, info))
     return 0
 
 

@@ -31,3 +31,27 @@ def machine() -> dict:
 
 def machine_line(info: dict) -> str:
     return f"{info['cpu']}, {info['cores']} cores, Python {info['python']}, load average {info['load_average_1min_at_start']} at start"
+
+
+def benchmark_parser(doc: str, default_out: str):
+    """The arguments every 2-D benchmark takes: systems, methods, samplings, output folder."""
+    import argparse
+
+    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--systems", nargs="+", default=["double_integrator", "inverted_pendulum"])
+    p.add_argument("--methods", nargs="+", default=["pareto", "linear"])
+    p.add_argument("--samplings", nargs="+", default=["inside", "boundary"])
+    p.add_argument("--out", default=default_out)
+    return p
+
+
+def write_results(out: str, stem: str, info: dict, rows: list, text: str) -> None:
+    """benchmarks/results/<stem>.json (machine + rows) and <stem>.md, and the table on stdout."""
+    import json
+    from pathlib import Path
+
+    folder = Path(out)
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / f"{stem}.json").write_text(json.dumps({"machine": info, "rows": rows}, indent=2))
+    (folder / f"{stem}.md").write_text(text)
+    print(text)

@@ -17,26 +17,6 @@ exit codes:
 """
 
 
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value <= 0:
-        raise argparse.ArgumentTypeError(f"expected a positive integer, got {value}")
-    return value
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 0:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 0, got {value}")
-    return value
-
-
 def _finite_float(text: str) -> float:
     try:
         value = float(text)
@@ -66,7 +46,9 @@ def _param(text: str) -> tuple[str, float]:
 
 def build_parser():
     from learner.train import TrainConfig
-    from pcbf_verify.cli import ArgumentParser
+    from pcbf_verify.cli import ArgumentParser, _int_at_least
+
+    _positive_int, _nonnegative_int = _int_at_least(1), _int_at_least(0)
 
     d = TrainConfig()
     p = ArgumentParser(
