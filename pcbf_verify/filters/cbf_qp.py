@@ -38,7 +38,7 @@ class CBFQP:
 
     def __init__(
         self, barrier, margin: float = 0.0, method: str = "auto", tol: float = 1e-7, outside: str = "qp",
-        qp_backend: str = "cvxpy",
+        qp_backend: str = "clarabel",
     ):
         if method not in ("auto", "closed_form", "qp"):
             raise FilterInputError(f"unknown method '{method}' (auto, closed_form, qp)")
