@@ -198,7 +198,9 @@ def run_loop(
         t0 = time.perf_counter()
         barrier = trainer.barrier
         grid, nlp, proof, edge, found = _round_checks(barrier, loop, seed=config.seed + index)
-        certified = proof is not None and proof.status == "passed" and edge is not None and edge.status == "passed"
+        proved = proof is not None and proof.status == "passed" and edge is not None and edge.status == "passed"
+        # A proof over an empty C is vacuous: the loop does not count it as a certified barrier.
+        certified = proved and grid.figures.get("points_in_C", 0) > 0
         record = RoundRecord(
             round=index,
             seconds=0.0,
