@@ -91,7 +91,7 @@ def test_best_certified_model_is_never_replaced_by_a_worse_one(tmp_path, monkeyp
     def fake_checks(barrier, loop, seed):
         ok, area = next(outcomes)
         snapshots.append(_weights(barrier))
-        grid = CheckResult("grid", "passed" if ok else "failed", "", 0.0, {"area_C": area, "coverage": area / 59.63, "min_margin": 0.1})
+        grid = CheckResult("grid", "passed" if ok else "failed", "", 0.0, {"area_C": area, "coverage": area / 59.63, "min_margin": 0.1, "points_in_C": 1000})
         if ok:
             proof = CheckResult("proof", "passed", "", 0.0, {"undecided_boxes": 0})
             edge = CheckResult("edge", "passed", "", 0.0)
