@@ -47,7 +47,7 @@ def certification_row(barrier) -> dict:
     return row
 
 
-def run(systems, methods, samplings, rounds: int) -> list[dict]:
+def run(systems, methods, samplings, rounds: int, volume_domain: str = "S") -> list[dict]:
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for name in systems:
@@ -56,10 +56,10 @@ def run(systems, methods, samplings, rounds: int) -> list[dict]:
                 for sampling in samplings:
                     out = Path(tmp) / f"{name}-{method}-{sampling}.pt"
                     start = time.perf_counter()
-                    result = run_loop(system, TrainConfig(method=method, sampling=sampling), LoopConfig(rounds=rounds), out, verbose=False)
+                    result = run_loop(system, TrainConfig(method=method, sampling=sampling, volume_domain=volume_domain), LoopConfig(rounds=rounds), out, verbose=False)
                     seconds = time.perf_counter() - start
                     row = {
-                        "system": name, "method": method, "sampling": sampling, "loop_certified": result.certified,
+                        "system": name, "method": method, "sampling": sampling, "volume_domain": volume_domain, "loop_certified": result.certified,
                         "rounds": len(result.rounds), "loop_seconds": seconds, **grid_quality(result.barrier),
                     }
                     row.update(certification_row(result.barrier))
@@ -92,10 +92,11 @@ def markdown(rows: list[dict], info: dict) -> str:
 def main(argv=None) -> int:
     p = benchmark_parser(__doc__, str(ROOT / "benchmarks" / "results"))
     p.add_argument("--rounds", type=int, default=6)
+    p.add_argument("--volume-domain", choices=["S", "C"], default="S", help="where L_vol is sampled")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     info = machine()
-    rows = run(args.systems, args.methods, args.samplings, args.rounds)
+    rows = run(args.systems, args.methods, args.samplings, args.rounds, args.volume_domain)
     write_results(args.out, "loop", info, rows, markdown(rows, info))
     return 0
 
