@@ -98,8 +98,8 @@ def main() -> None:
     cases = [
         ("CBF-QP closed form", "quadratic (analytic)", CBFQP(quad, method="closed_form"), xs, us, 1.0),
         ("CBF-QP closed form", "neural 2x32 tanh", CBFQP(neural, method="closed_form"), xs, us, 1.0),
-        ("CBF-QP Clarabel via cvxpy (DPP)", "quadratic (analytic)", CBFQP(quad, method="qp"), xs, us, 5.0),
-        ("CBF-QP Clarabel via cvxpy (DPP)", "neural 2x32 tanh", CBFQP(neural, method="qp"), xs, us, 5.0),
+        ("CBF-QP Clarabel via cvxpy (DPP)", "quadratic (analytic)", CBFQP(quad, method="qp", qp_backend="cvxpy"), xs, us, 5.0),
+        ("CBF-QP Clarabel via cvxpy (DPP)", "neural 2x32 tanh", CBFQP(neural, method="qp", qp_backend="cvxpy"), xs, us, 5.0),
         ("CBF-QP Clarabel direct", "quadratic (analytic)", CBFQP(quad, method="qp", qp_backend="clarabel"),
          xs, us, 5.0),
         ("CBF-QP Clarabel direct", "neural 2x32 tanh", CBFQP(neural, method="qp", qp_backend="clarabel"),
