@@ -31,6 +31,7 @@ from learner.train import TrainConfig, Trainer
 from pcbf_verify.checkpoint import load_model, save_model
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem
+from pcbf_verify.train_cli import make_progress
 
 
 @dataclass
@@ -185,13 +186,13 @@ def run_loop(
         start -= elapsed
     else:
         trainer = Trainer(system, config)
-        bar = _progress_bar(config.iterations, verbose, f"train {system.name}")
+        bar, callback = make_progress(config.iterations, verbose, f"train {system.name}")
         try:
-            trainer.run(bar.callback)
+            trainer.run(callback)
         finally:
             bar.close()
     first_round = len(records)
-    for index in range(first_round, first_round + loop.rounds) if resume else range(loop.rounds):
+    for index in range(first_round, first_round + loop.rounds):
         if loop.seconds is not None and time.perf_counter() - start > loop.seconds:
             _say(verbose, f"  loop budget of {loop.seconds:g} s spent")
             break
@@ -235,13 +236,7 @@ def run_loop(
             rng = np.random.default_rng([config.seed, index])  # per round, so a resumed run draws the same clouds
             trainer.add_hard_points(neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng))
             trainer.config.margin = train_margin
-            bar = _progress_bar(loop.finetune_iterations, verbose, f"round {index} fine-tune")
-            try:
-                for i in range(loop.finetune_iterations):
-                    info = trainer.step("feasibility")
-                    bar.callback(i + 1, loop.finetune_iterations, {"phase": "feasibility", **info})
-            finally:
-                bar.close()
+            _train_steps(trainer, "feasibility", loop.finetune_iterations, verbose, f"round {index} fine-tune")
         record.seconds = time.perf_counter() - t0
         records.append(record)
         cov = f" coverage {100 * record.coverage:.1f}%" if record.coverage is not None else ""
@@ -265,13 +260,7 @@ def _expand(trainer: Trainer, loop: LoopConfig, verbose: bool, index: int) -> No
     if trainer.eps_ub is not None:
         trainer.eps_ub *= loop.expand_eps_factor
         trainer.eps_lb *= loop.expand_eps_factor
-    bar = _progress_bar(loop.expand_iterations, verbose, f"round {index} expand")
-    try:
-        for i in range(loop.expand_iterations):
-            info = trainer.step("pareto")
-            bar.callback(i + 1, loop.expand_iterations, {"phase": "expand", **info})
-    finally:
-        bar.close()
+    _train_steps(trainer, "pareto", loop.expand_iterations, verbose, f"round {index} expand")
 
 
 def _resume(output: Path, system: ControlAffineSystem, config: TrainConfig):
@@ -303,16 +292,11 @@ def _resume(output: Path, system: ControlAffineSystem, config: TrainConfig):
     return trainer, records, state.get("best"), float(state.get("train_margin", config.margin)), seconds
 
 
-class _Bar:
-    def __init__(self, bar, callback):
-        self.bar, self.callback = bar, callback
-
-    def close(self):
-        self.bar.close()
-
-
-def _progress_bar(total: int, enabled: bool, desc: str) -> _Bar:
-    from pcbf_verify.train_cli import make_progress
-
-    bar, callback = make_progress(total, enabled, desc)
-    return _Bar(bar, callback)
+def _train_steps(trainer: Trainer, phase: str, count: int, verbose: bool, desc: str) -> None:
+    """``count`` training steps of one phase with a progress bar (fine-tune and expansion rounds)."""
+    bar, callback = make_progress(count, verbose, desc)
+    try:
+        for i in range(count):
+            callback(i + 1, count, {"phase": phase, **trainer.step(phase)})
+    finally:
+        bar.close()
