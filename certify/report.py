@@ -718,8 +718,22 @@ def _robust_block(doc: Doc, cert: dict, figure_names: list[str], placed: set[str
 CLOSED_LOOP_COLUMNS = (
     ("run", "filter / u_des"), ("trajectories", "N"), ("dt", "dt"), ("left_C", "left C"),
     ("left_S", "left S"), ("min_h_theta", "min h_θ"), ("mean_deviation", "dev"), ("mean_step_ms", "ms"),
-    ("tolerance_C", "tol"), ("integration_error", "E"),
+    ("tolerance_C", "tol"), ("integration_error", "E"), ("steps_infeasible_in_C", "inf. in C"),
 )
+
+
+def _kappa_text(loop: dict) -> str:
+    """Return the hold factor of the CBF-QP rows as text (or 'see certificate.json')."""
+    kappas = {row.get("hold_factor") for row in loop.get("rows", []) if row.get("filter") == "cbf_qp"}
+    kappas.discard(None)
+    return ", ".join(f"{k:g}" for k in sorted(kappas)) or "see certificate.json"
+
+
+def _observe_text(loop: dict) -> str:
+    """Return the number of observed sub-intervals per hold, as text."""
+    obs = {row.get("observe") for row in loop.get("rows", [])}
+    obs.discard(None)
+    return ", ".join(f"{o - 1} interior" for o in sorted(obs)) or "the sampling"
 
 
 def _closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
@@ -732,22 +746,32 @@ def _closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
     doc.para(T(f"{loop['trajectories']} initial states drawn uniformly in C (seed {loop['seed']}), simulated with "
                "fixed-step RK4 and zero-order hold. Desired inputs: "),
              T("; ".join(f"{k}: {v}" for k, v in refs.items()) or "see certificate.json", ),
-             T(". A trajectory counts as leaving C (S) only when "), H_THETA,
-             T(" (h) drops below minus the tolerance (integration error bound plus zero-order-hold drift, per "
-               "trajectory; docs/filters.md). This is simulation evidence, not part of the certified claim."))
+             T(". The CBF-QP is the sampled-data filter: besides the CBF condition at the sample it enforces "
+               "c_u(x_k) + kappa dt d/dt c_u(x_k) >= 0, the first-order bound of the condition at the end of the "
+               "hold (kappa = "), T(_kappa_text(loop)),
+             T("), so the condition holds over the hold wherever its rate changes by less than that factor; "
+               "the rate is measured at the sample, so this is an estimate, not a proof. "
+               "Between samples the state is observed at "), T(_observe_text(loop)),
+             T(" points per hold interval. A trajectory counts as leaving C (S) only when "), H_THETA,
+             T(" (h) at an observed point drops below minus the tolerance: the summed RK4 error estimate times "
+               "max |grad|, plus tau/8 times the largest change of the time derivative between observed points "
+               "tau apart (the chord error of a C2 function, with its curvature estimated by finite differences; "
+               "docs/filters.md). Both are estimates. This is simulation evidence, not part of the certified claim."))
     verdict = loop.get("passed")
     if verdict is True:
         doc.para(B("No CBF-QP trajectory left C."))
     elif verdict is False:
-        doc.para(B("A CBF-QP trajectory left C beyond the tolerance: the certificate and the simulation disagree; "
-                   "report this as a bug."))
+        doc.para(B("A CBF-QP trajectory left C beyond the tolerance: the sampled-data margin (an estimate) was too "
+                   "small for this control period, or the certificate and the simulation disagree; rerun with a "
+                   "shorter period or a larger hold factor, and report it if that does not help."))
     doc.table([label for _, label in CLOSED_LOOP_COLUMNS],
               [[[T(f"{row.get('filter')}/{row.get('reference')}")] if key == "run" else _value_cell(row.get(key))
                 for key, _ in CLOSED_LOOP_COLUMNS] for row in loop.get("rows", [])],
               "l" + "r" * (len(CLOSED_LOOP_COLUMNS) - 1), small=True)
     doc.para(T("Columns: N trajectories, step dt [s], fractions that left C and S, the smallest "), H_THETA,
              T(" met, dev = mean |u − u_des|, ms = mean time per step [ms], tol = the largest tolerance below 0 used for C, "
-               "E = the largest summed RK4 error estimate along a trajectory."))
+               "E = the largest summed RK4 error estimate along a trajectory, inf. in C = control steps at a state in C "
+               "where no input met the sampled-data constraint (the best input was applied)."))
     notes = loop.get("notes") or []
     if notes:
         doc.items([[T(n)] for n in notes])
@@ -775,7 +799,8 @@ def push_out_reference(system):
 
 
 def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int = 0, predictive: bool = True,
-                      predictive_count: int = 3, predictive_t_final: float = 2.5, dt: float = 0.02) -> tuple[dict, list]:
+                      predictive_count: int = 3, predictive_t_final: float = 2.5, dt: float = 0.02,
+                      hold_factor: float = 2.0) -> tuple[dict, list]:
     """Return (the certificate's ``closed_loop`` entry, the SimulationResults) for a barrier's closed loop.
 
     Initial states uniform in C; desired inputs that leave S (push-out: the vertex lowering h fastest; the
@@ -807,16 +832,20 @@ def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int =
         if system.inputs.is_box:
             refs.append(("bang-bang", BangBang(system)))
             references["bang-bang"] = "upper, lower, upper corner of the input box for 2 s each, then 0"
-    qp = CBFQP(barrier) if system.m == 1 else CBFQP(barrier, qp_backend="clarabel")
+    # The sampled-data CBF-QP for this control period: the plain one meets the condition only at the samples.
+    qp = CBFQP(barrier, dt=dt, hold_factor=hold_factor, qp_backend="clarabel")
     runs = []
     for ref_name, ref in refs:
         runs.append(simulate(system, qp, ref, x0, t_final, dt=dt, name=f"cbf_qp/{ref_name}"))
         runs.append(simulate(system, Unfiltered(system), ref, x0, t_final, dt=dt, safety=barrier,
                              name=f"unfiltered/{ref_name}"))
-    notes = ["cbf_qp: " + ("closed form (one input)" if system.m == 1 else "QP solved with Clarabel")
-             + "; it keeps C wherever the certified condition holds."]
+    notes = ["cbf_qp: sampled-data CBF-QP for dt = " + f"{dt:g} s, hold factor {hold_factor:g}, "
+             + ("exact projection onto the tightened input set (one input)" if system.m == 1
+                else "sequential QPs solved with Clarabel, re-checked exactly")
+             + "; it keeps C over the hold wherever the tightened constraint can be met."]
     if predictive:
-        pf = PredictiveFilter(barrier, horizon=10, dt=0.05, fallback=qp)
+        pf = PredictiveFilter(barrier, horizon=10, dt=0.05,
+                              fallback=CBFQP(barrier, dt=0.05, hold_factor=hold_factor, qp_backend="clarabel"))
         k = min(predictive_count, count)
         runs.append(simulate(system, pf, refs[0][1], x0[:k], min(predictive_t_final, t_final), dt=pf.dt,
                              name="predictive/push-out"))
@@ -831,10 +860,13 @@ def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int =
             "t_final": float(r.t[-1]), "left_C": f["left_C"], "left_S": f["left_S"], "left_true_S": f["left_true_S"],
             "min_h_theta": f["min_h_theta"], "min_h": f["min_h"], "mean_deviation": f["mean_deviation"],
             "mean_step_ms": f["mean_step_ms"], "max_step_ms": f["max_step_ms"], "tolerance_C": f["tolerance_C"],
-            "tolerance_C_integration": f["tolerance_C_integration"], "tolerance_C_zoh": f["tolerance_C_zoh"],
+            "tolerance_C_integration": f["tolerance_C_integration"], "tolerance_C_between": f["tolerance_C_between"],
             "integration_error": f["integration_error_sum_max"], "steps_not_feasible": f["steps_not_feasible"],
-            "modes": f["modes"],
+            "steps_infeasible_in_C": f["steps_infeasible_in_C"], "min_h_theta_samples": f["min_h_theta_samples"],
+            "observe": f["observe"], "modes": f["modes"],
         })
+        if filt == "cbf_qp":
+            rows[-1]["hold_factor"] = float(hold_factor)
     qp_rows = [row for row in rows if row["filter"] == "cbf_qp"]
     entry = {
         "trajectories": int(count), "seed": int(seed), "t_final": float(t_final), "references": references,

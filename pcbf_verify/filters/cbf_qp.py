@@ -14,19 +14,44 @@ the QP solution when the QP is feasible: it enforces hdot >= -alpha(h) > 0, the
 exponential recovery of the lecture's appendix, with the least deviation.
 ``outside="vertex"`` applies the best vertex instead (fastest recovery).
 Infeasible states always get the best vertex (the one maximizing L_f h + L_g h v).
+
+Sampled data (``dt`` given).  A digital controller holds u for dt seconds, and
+the continuous condition c_u(x) = L_f h + L_g h u + alpha(h) >= 0 met only at
+the sampling instant does not keep C: along the held flow c_u drifts, and with
+the constraint active (c_u = 0 at every sample) a steady drift rate -r makes h
+settle near -r dt / (2 gamma) below 0, not one step's dip.  (The committed
+pendulum report showed this: min h_theta = -0.0085, 50 x the old per-step
+tolerance.)  With ``dt`` the filter enforces, besides c_u(x_k) >= margin,
+
+    c_u(x_k) + kappa dt cdot_u(x_k) >= margin,   cdot_u = grad c_u . (f + g u),
+
+the first-order Taylor bound of c_u at the end of the hold, so c_u >= margin
+holds over the whole hold wherever cdot_u stays >= kappa cdot_u(x_k) on it
+(for cdot_u <= 0; any non-negative drift is harmless).  By the comparison
+lemma, c_u >= 0 on [t_k, t_k + dt] gives h(t) >= e^{-gamma (t - t_k)} h(x_k) >= 0.
+kappa (``hold_factor``, default 2) absorbs the change of cdot_u within the hold: the
+rate is measured at the sample only, so this is an estimate, not a proof.
+cdot_u is exactly quadratic in u (p + q u + u' R u, from CasADi's symbolic
+Hessian of the network), so for one input the tightened feasible set is a
+union of intervals computed in closed form and the filter projects u_ref onto
+it exactly; for several inputs a short sequence of QPs linearizes the
+quadratic term and the result is re-checked exactly.  When no input meets both
+constraints the input maximizing the smaller of the two is applied
+(``mode="infeasible"``; for one input over all of U, else over U's vertices).
 """
 
 from __future__ import annotations
 
 import time
 
+import casadi as ca
 import clarabel
 import cvxpy as cp
 import numpy as np
 import scipy.sparse as sparse
 
 from pcbf_verify.filters.base import FilterInputError, FilterResult, as_batch
-from pcbf_verify.filters.lie import LieEvaluator, polytope_interval
+from pcbf_verify.filters.lie import LieEvaluator, barrier_expression, polytope_interval
 
 _ACCEPTED = ("optimal", "optimal_inaccurate")
 
@@ -38,7 +63,7 @@ class CBFQP:
 
     def __init__(
         self, barrier, margin: float = 0.0, method: str = "auto", tol: float = 1e-7, outside: str = "qp",
-        qp_backend: str = "clarabel",
+        qp_backend: str = "clarabel", dt: float | None = None, hold_factor: float = 2.0,
     ):
         if method not in ("auto", "closed_form", "qp"):
             raise FilterInputError(f"unknown method '{method}' (auto, closed_form, qp)")
@@ -60,7 +85,37 @@ class CBFQP:
         self.lie = LieEvaluator(barrier)
         if m == 1:
             self.interval = polytope_interval(self.system.inputs.A, self.system.inputs.b)
+        if dt is not None and not (np.isfinite(dt) and dt > 0):
+            raise FilterInputError(f"the control period dt must be a finite number > 0, got {dt}")
+        if not (np.isfinite(hold_factor) and hold_factor >= 1):
+            raise FilterInputError(f"hold_factor must be a finite number >= 1, got {hold_factor}")
+        # Only a sampled-data filter has ``dt``: simulate() then refuses another control period.
+        if dt is not None:
+            self.dt = float(dt)
+        self.hold_factor = float(hold_factor)
+        self._rate = self._build_rate() if dt is not None else None
         self._build_qp()
+
+    def _build_rate(self) -> ca.Function:
+        """Return x -> (h, L_f h, L_g h, p, q, R) with cdot_u = p + q u + u' R u the drift of c_u along the held flow."""
+        system = self.system
+        x, u = system.x, ca.SX.sym("u", system.m)
+        h = barrier_expression(self.barrier)
+        grad = ca.gradient(h, x)
+        lf, lg = ca.dot(grad, system.f), ca.mtimes(grad.T, system.g)
+        xdot = system.f + ca.mtimes(system.g, u)
+        c_u = lf + ca.mtimes(lg, u) + self.barrier.alpha(h)
+        cdot = ca.dot(ca.gradient(c_u, x), xdot)  # exactly quadratic in u (xdot and grad c_u are affine in u)
+        zero = ca.DM.zeros(system.m)
+        p = ca.substitute(cdot, u, zero)
+        q = ca.substitute(ca.jacobian(cdot, u), u, zero)
+        R = 0.5 * ca.substitute(ca.hessian(cdot, u)[0], u, zero)
+        return ca.Function("cbf_rate", [x], [h, lf, lg, p, q, R])
+
+    @property
+    def sampled(self) -> bool:
+        """Return whether the filter tightens its constraint for a zero-order hold of period dt."""
+        return self._rate is not None
 
     def _build_qp(self) -> None:
         m = self.system.m
@@ -119,16 +174,131 @@ class CBFQP:
             return None, status
         return np.array(self.u.value, dtype=float), status
 
-    def _solve_clarabel(self, a: float, lg: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray | None, str]:
-        """Return the solution of the same QP through Clarabel's native API (or None) and its status."""
-        A = sparse.csc_matrix(np.vstack([-np.asarray(lg, dtype=float)[None, :], self.system.inputs.A]))
-        b = np.concatenate([[float(a)], self.system.inputs.b])
+    def _solve_clarabel(self, a, lg: np.ndarray, u_ref: np.ndarray) -> tuple[np.ndarray | None, str]:
+        """Return the solution of the same QP through Clarabel's native API (or None) and its status.
+
+        ``a`` (k,) and ``lg`` (k, m) may hold several constraints a_i + lg_i u >= 0 (the sampled-data rows).
+        """
+        a = np.atleast_1d(np.asarray(a, dtype=float))
+        lg = np.asarray(lg, dtype=float).reshape(len(a), self.system.m)
+        A = sparse.csc_matrix(np.vstack([-lg, self.system.inputs.A]))
+        b = np.concatenate([a, self.system.inputs.b])
         q = -2.0 * np.asarray(u_ref, dtype=float)
-        sol = clarabel.DefaultSolver(self._P, q, A, b, self._cone, self._settings).solve()
+        cone = self._cone if len(a) == 1 else [clarabel.NonnegativeConeT(len(a) + len(self.system.inputs.b))]
+        sol = clarabel.DefaultSolver(self._P, q, A, b, cone, self._settings).solve()
         status = str(sol.status)
         if status not in ("Solved", "AlmostSolved"):
             return None, status.lower()
         return np.array(sol.x, dtype=float), status.lower()
+
+    # --- the sampled-data constraint ---------------------------------------------
+
+    def sampled_data(self, x: np.ndarray) -> tuple[np.ndarray, ...]:
+        """Return h (N,), a (N,), L_g h (N, m) and the tightened psi(u) = A2 + B2 u + u' C2 u: A2 (N,), B2 (N, m), C2 (N, m, m)."""
+        if self._rate is None:
+            raise FilterInputError("sampled_data needs a CBFQP built with dt (the control period)")
+        x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+        if not np.all(np.isfinite(x)):
+            raise FilterInputError("state contains NaN or inf; the filter needs finite states")
+        N, m = len(x), self.system.m
+        h, lf, p = np.empty(N), np.empty(N), np.empty(N)
+        lg, q, R = np.empty((N, m)), np.empty((N, m)), np.empty((N, m, m))
+        for i, xi in enumerate(x):
+            out = self._rate(xi)
+            h[i], lf[i], p[i] = float(out[0]), float(out[1]), float(out[3])
+            lg[i], q[i] = np.asarray(out[2], dtype=float).ravel(), np.asarray(out[4], dtype=float).ravel()
+            R[i] = np.asarray(out[5], dtype=float).reshape(m, m)
+        a = lf + self.barrier.alpha(h) - self.margin
+        w = self.hold_factor * self.dt
+        return h, a, lg, a + w * p, lg + w * q, w * R
+
+    @staticmethod
+    def _psi(A2: float, B2: np.ndarray, C2: np.ndarray, u: np.ndarray) -> float:
+        return float(A2 + B2 @ u + u @ C2 @ u)
+
+    def project_1d(self, a: float, b: float, A2: float, B2: float, C2: float, u_ref: float) -> tuple[float, bool]:
+        """Return the point of {u in U : a + b u >= 0, A2 + B2 u + C2 u^2 >= 0} nearest u_ref and True, or the maximizer of the smaller constraint over U and False."""
+        lo, hi = self.interval
+
+        def g(u):
+            return min(a + b * u, A2 + B2 * u + C2 * u * u)
+
+        def roots(c2, c1, c0):
+            # Real roots of c2 u^2 + c1 u + c0 (a line when c2 is negligible), by the cancellation-free formula.
+            if abs(c2) <= 1e-14 * (abs(c1) + abs(c0)):
+                return [-c0 / c1] if c1 != 0 else []
+            disc = c1 * c1 - 4 * c2 * c0
+            if disc < 0:
+                return []
+            s = -0.5 * (c1 + np.copysign(np.sqrt(disc), c1))
+            return [s / c2] + ([c0 / s] if s != 0 else [])
+
+        points = [lo, hi] + ([-a / b] if b != 0 else []) + roots(C2, B2, A2)
+        points = sorted({float(np.clip(p, lo, hi)) for p in points if np.isfinite(p)})
+        umax = max(abs(lo), abs(hi))
+        tol = self.tol * (1 + abs(a) + abs(A2) + (abs(b) + abs(B2)) * umax + abs(C2) * umax**2)
+        ref = float(np.clip(u_ref, lo, hi))
+        if g(ref) >= 0:
+            return ref, True
+        # The feasible set is a union of closed intervals whose ends are among ``points``.
+        feasible = [p for p in points if g(p) >= -tol]
+        feasible += [0.5 * (p0 + p1) for p0, p1 in zip(points[:-1], points[1:]) if g(0.5 * (p0 + p1)) >= 0]
+        if feasible:
+            return min(feasible, key=lambda p: (abs(p - ref), p)), True
+        # max of min(linear, quadratic) on [lo, hi]: at an end, the quadratic's vertex or a crossing.
+        cands = points + roots(C2, B2 - b, A2 - a) + ([-B2 / (2 * C2)] if C2 != 0 else [])
+        cands = [float(np.clip(p, lo, hi)) for p in cands if np.isfinite(p)]
+        return max(cands, key=g), False
+
+    def _solve_sampled(self, a: float, lg: np.ndarray, A2: float, B2: np.ndarray, C2: np.ndarray,
+                       u_ref: np.ndarray) -> tuple[np.ndarray, str]:
+        """Return the input for one state under the sampled-data constraint and its mode (nominal, fallback or infeasible)."""
+        if self.system.m == 1:
+            u, ok = self.project_1d(a, lg[0], A2, B2[0], C2[0, 0], u_ref[0])
+            return np.array([u]), "nominal" if ok else "infeasible"
+        C2 = 0.5 * (C2 + C2.T)
+
+        def meets(u):
+            scale = 1 + abs(a) + abs(A2) + float((np.abs(lg) + np.abs(B2)) @ np.abs(u)) + float(np.abs(u) @ np.abs(C2) @ np.abs(u))
+            in_u = np.all(self.system.inputs.A @ u <= self.system.inputs.b + self.tol)
+            return bool(in_u and a + lg @ u >= -self.tol * scale and self._psi(A2, B2, C2, u) >= -self.tol * scale)
+
+        # Sequential QPs: the quadratic term linearized at the last iterate, re-checked exactly.
+        u = u_ref
+        for _ in range(6):
+            slope = B2 + 2 * C2 @ u
+            sol, _status = self._solve_clarabel([a, self._psi(A2, B2, C2, u) - slope @ u], np.vstack([lg, slope]), u_ref)
+            if sol is None:
+                break
+            if meets(sol):
+                return sol, "nominal"
+            u = sol
+        scores = [min(a + lg @ v, self._psi(A2, B2, C2, v)) for v in self.vertices]
+        best = self.vertices[int(np.argmax(scores))]
+        return best, "fallback" if meets(best) else "infeasible"
+
+    def _call_sampled(self, x: np.ndarray, u_des: np.ndarray) -> FilterResult:
+        """Filter a batch under the sampled-data constraint (see the module docstring)."""
+        start = time.perf_counter()
+        h, a, lg, A2, B2, C2 = self.sampled_data(x)
+        N = len(x)
+        times = np.full(N, (time.perf_counter() - start) / max(N, 1))
+        u = np.empty((N, self.system.m))
+        mode = np.full(N, "nominal", dtype=object)
+        for i in range(N):
+            t0 = time.perf_counter()
+            u[i], mode[i] = self._solve_sampled(a[i], lg[i], A2[i], B2[i], C2[i], u_des[i])
+            times[i] += time.perf_counter() - t0
+        solvable = mode != "infeasible"
+        inside = h >= 0
+        if self.outside == "vertex":
+            _, vertex = self.best_vertex(a, lg)
+            u = np.where((~inside & solvable)[:, None], vertex, u)
+        admissible = self._admissible_reference(u_des)
+        active = np.linalg.norm(u - admissible, axis=1) > 1e-6 * (1 + np.linalg.norm(admissible, axis=1))
+        mode[(mode == "nominal") & active] = "active"
+        mode[~inside & solvable] = "outside"
+        return FilterResult(u=u, h_theta=h, feasible=inside & solvable, solve_time=times, active=active, mode=mode)
 
     # --- the filter -------------------------------------------------------------
 
@@ -136,6 +306,8 @@ class CBFQP:
         """Filter a batch of states x (N, n) with desired inputs u_des (N, m)."""
         start = time.perf_counter()
         x, u_des = as_batch(x, u_des, self.system.n, self.system.m)
+        if self._rate is not None:
+            return self._call_sampled(x, u_des)
         N = len(x)
         h, a, lg = self.constraint_data(x)
         c, vertex = self.best_vertex(a, lg)
