@@ -1,10 +1,13 @@
 """Dense float64 evaluation of c(x) on batches, and the dense-grid check.
 
 The network's value and gradient are computed in matrix form (a forward pass and
-one reverse sweep of matrix products, no torch autograd) and the system's f, g,
-h, grad h through the CasADi graph walker, so a million points take about a
-second.  Every violating point the grid reports is re-checked with the barrier's
-own (torch) evaluation before it counts.
+one reverse sweep of matrix products in the (width, N) layout, with torch's
+float64 kernels and no autograd) and the system's f, g, h, grad h through the
+CasADi graph walker.  The grid check compacts each chunk before the expensive
+parts: a point with h(x) < 0 is outside C without the network (h_theta =
+h - MLP^2 <= h), and a point whose network value gives h_theta < 0 needs no
+Jacobian, f or g.  Every violating point the grid reports is re-checked with the
+barrier's own (torch) evaluation before it counts.
 """
 
 from __future__ import annotations
@@ -12,71 +15,140 @@ from __future__ import annotations
 import os
 import time
 from concurrent.futures import ThreadPoolExecutor
+from contextlib import contextmanager
+from functools import cached_property
+from typing import Iterator
 
+import casadi as ca
 import numpy as np
+import torch
 from scipy import ndimage
 from scipy.stats import qmc
 
 from certify.results import CheckResult, Counterexample
 from pcbf_verify.barrier import AnalyticBarrier, NeuralBarrier
+from pcbf_verify.graph import NumpyBackend, Program
 
 Barrier = NeuralBarrier | AnalyticBarrier
 
 
-def _tanh(a: np.ndarray) -> np.ndarray:
-    """tanh as 2 / (1 + e^(-2a)) - 1 in place on one buffer: faster than np.tanh, error <= 3e-16.
+@contextmanager
+def _one_torch_thread() -> Iterator[None]:
+    """Run torch single-threaded inside the block, restoring the caller's setting after.
+
+    The chunks run side by side in Python threads (torch and numpy release the GIL);
+    torch's own OpenMP threads on top of them oversubscribe the cores, which on a
+    loaded 2-core machine made each small matmul many times slower.
+    """
+    previous = torch.get_num_threads()
+    if previous != 1:
+        torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        if previous != 1:
+            torch.set_num_threads(previous)
+
+
+def _tanh_(a: torch.Tensor) -> torch.Tensor:
+    """tanh(a) in place as 2 / (1 + e^(-2a)) - 1: 1.7x faster than torch.tanh, error <= 3e-16.
 
     e^(-2a) overflows to inf for a < -354, which gives exactly -1: the overflow is harmless.
     """
-    t = np.multiply(a, -2.0)
-    with np.errstate(over="ignore"):
-        np.exp(t, out=t)
-    t += 1.0
-    np.divide(2.0, t, out=t)
-    t -= 1.0
-    return t
+    a.mul_(-2.0)
+    a.exp_()
+    a.add_(1.0)
+    torch.reciprocal(a, out=a)
+    a.mul_(2.0)
+    a.sub_(1.0)
+    return a
 
 
-def _act(name: str, a: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Activation value and derivative at pre-activations a."""
+def _activation(name: str, a: torch.Tensor) -> torch.Tensor:
+    """The activation at pre-activations a (tanh overwrites a)."""
     if name == "tanh":
-        z = _tanh(a)
-        d = np.multiply(z, z)
-        np.subtract(1.0, d, out=d)
-        return z, d
+        return _tanh_(a)
     if name == "softplus":
-        e = np.exp(-np.abs(a))
-        z = np.maximum(a, 0.0) + np.log1p(e)
-        s = np.where(a >= 0, 1.0 / (1.0 + e), e / (1.0 + e))  # sigmoid without overflow
-        return z, s
+        # max(a, 0) + log1p(e^-|a|): exact in float64 everywhere (torch's softplus cuts off at a > 20).
+        return torch.clamp(a, min=0.0).add_(torch.log1p(torch.exp(-torch.abs(a))))
     if name == "silu":
-        s = 0.5 * (1.0 + _tanh(0.5 * a))
-        return a * s, s * (1.0 + a * (1.0 - s))
+        return a * torch.sigmoid(a)
     raise ValueError(f"unknown activation '{name}'")
+
+
+def _derivative(name: str, a: torch.Tensor | None, z: torch.Tensor) -> torch.Tensor:
+    """The activation's derivative from the pre-activation a and the value z (tanh needs only z)."""
+    if name == "tanh":
+        d = torch.mul(z, z)
+        d.neg_()
+        d.add_(1.0)
+        return d
+    s = torch.sigmoid(a)
+    if name == "softplus":
+        return s
+    # silu: d/da a s(a) = s (1 + a (1 - s))
+    return s * (1.0 + a * (1.0 - s))
+
+
+def _take_columns(a: torch.Tensor, columns: np.ndarray) -> torch.Tensor:
+    """Columns of a (rows, N) tensor; numpy's take is about 3x faster here than index_select."""
+    return torch.from_numpy(np.take(a.numpy(), columns, axis=1))
+
+
+class _ScalarConstants(NumpyBackend):
+    """NumpyBackend whose constants stay scalars: the same float64 results without filling arrays."""
+
+    def const(self, value: float, batch: int) -> np.float64:
+        return np.float64(value)
+
+
+def _run_program(program: Program, x: np.ndarray) -> list[np.ndarray]:
+    """Each output of a one-input program at points x (N, n), as (N, nnz) in column-major order."""
+    inputs = [[x[:, j] for j in range(x.shape[1])]]
+    outs = program.run(_ScalarConstants(), inputs, len(x))
+    return [
+        np.stack([np.broadcast_to(v, (len(x),)) for v in values], axis=1) if values else np.zeros((len(x), 0))
+        for values in outs
+    ]
 
 
 class FastEvaluator:
     """Batched float64 evaluation of h_theta, grad h_theta and c_v for a fixed barrier."""
 
-    def __init__(self, barrier: Barrier, chunk: int = 32768, threads: int | None = None):
+    def __init__(self, barrier: Barrier, chunk: int = 4096, threads: int | None = None):
         self.barrier = barrier
         self.system = barrier.system
         self.gamma = float(barrier.alpha.gamma)
         self.vertices = np.asarray(self.system.inputs.vertices, dtype=float)
-        self.chunk = int(chunk)
-        # numpy releases the GIL in ufuncs and BLAS, so chunks run side by side in threads.
+        # 4096 points keep a layer's (32, N) activations in cache; larger chunks were slower per point.
+        self.chunk = max(1, int(chunk))
+        # numpy and torch release the GIL in their kernels, so chunks run side by side in threads.
         self.threads = threads or min(2, os.cpu_count() or 1)
         self.neural = isinstance(barrier, NeuralBarrier)
         if self.neural:
-            self.layers = barrier.weights()
+            self.layers = [(torch.from_numpy(W), torch.from_numpy(b)[:, None]) for W, b in barrier.weights()]
             self.activation = barrier.activation
             self.center = barrier.center.detach().numpy().copy()
             self.scale = barrier.scale.detach().numpy().copy()
             self.periodic = tuple(barrier.periodic)
 
-    def _network(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """MLP output (N,) and its gradient in x (N, n)."""
-        # Features x points layout (width, N): BLAS is far faster on W @ Z than on Z @ W.T here.
+    @cached_property
+    def h_program(self) -> Program:
+        """The system's h alone: the same SX nodes as in system.function, so bitwise the same values."""
+        system = self.system
+        return Program(ca.Function(f"{system.name}_h", [system.x], [ca.densify(system.h)]))
+
+    def _system_values(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """system.evaluate(x) with scalar constants: f (N, n), g (N, n, m), h (N,), grad_h (N, n), the same values."""
+        program = self.system.program
+        values = []
+        for (rows, cols), out in zip(program.out_shapes, _run_program(program, x)):
+            values.append(out.reshape(len(x), cols, rows).transpose(0, 2, 1))
+        f, g, h, gh = values
+        return {"f": f[:, :, 0], "g": g, "h": h[:, 0, 0], "grad_h": gh[:, :, 0]}
+
+    def _features(self, x: np.ndarray) -> torch.Tensor:
+        """Network inputs in the (features, N) layout: BLAS is far faster on W @ Z than on Z @ W.T here."""
         xt = x.T
         rows = []
         for i, p in enumerate(self.periodic):
@@ -84,25 +156,31 @@ class FastEvaluator:
                 rows += [np.sin(xt[i]), np.cos(xt[i])]
             else:
                 rows.append((xt[i] - self.center[i]) / self.scale[i])
-        z = np.stack(rows, axis=0)
-        derivs = []
+        return torch.from_numpy(np.stack(rows, axis=0))
+
+    def _forward(self, x: np.ndarray) -> tuple[np.ndarray, list[tuple[torch.Tensor | None, torch.Tensor]]]:
+        """MLP output (N,) and, per hidden layer, (pre-activation or None for tanh, activation) for the sweep."""
+        z = self._features(x)
+        saved = []
         for W, b in self.layers[:-1]:
-            a = W @ z
-            a += b[:, None]
-            z, d = _act(self.activation, a)
-            derivs.append(d)
+            a = torch.addmm(b, W, z)
+            pre = None if self.activation == "tanh" else a  # only tanh works in place on a
+            z = _activation(self.activation, a)
+            saved.append((pre, z))
         W_last, b_last = self.layers[-1]
-        out = (W_last @ z)[0] + b_last[0]
-        # Reverse sweep: delta = d out / d (layer input), one matrix product per layer.
-        delta = None
-        for (W, _), d in zip(reversed(self.layers[:-1]), reversed(derivs)):
-            if delta is None:
-                d *= W_last.T
-            else:
-                d *= delta
-            delta = W.T @ d
-        if delta is None:  # no hidden layer: the network is affine in the features
-            delta = np.broadcast_to(W_last.T, (W_last.shape[1], x.shape[0]))
+        out = torch.addmm(b_last, W_last, z)[0]
+        return out.numpy(), saved
+
+    def _backward(self, x: np.ndarray, saved: list[tuple[torch.Tensor | None, torch.Tensor]]) -> np.ndarray:
+        """Gradient of the MLP output in x (N, n) from the forward pass's saved layers (a reverse sweep)."""
+        W_last = self.layers[-1][0]
+        delta = W_last.T  # d out / d (last hidden activation), broadcast over the points
+        for (W, _), (pre, z) in zip(reversed(self.layers[:-1]), reversed(saved)):
+            d = _derivative(self.activation, pre, z)
+            d.mul_(delta)
+            delta = torch.mm(W.T, d)
+        delta = delta.expand(-1, len(x)).numpy()
+        xt = x.T
         grad = np.empty_like(x)
         k = 0
         for i, p in enumerate(self.periodic):
@@ -112,7 +190,18 @@ class FastEvaluator:
             else:
                 grad[:, i] = delta[k] / self.scale[i]
                 k += 1
-        return out, grad
+        return grad
+
+    def _network(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """MLP output (N,) and its gradient in x (N, n)."""
+        out, saved = self._forward(x)
+        return out, self._backward(x, saved)
+
+    def _condition(self, x: np.ndarray, h_theta: np.ndarray, grad: np.ndarray, ev: dict) -> np.ndarray:
+        """c_v (N, k) from h_theta, its gradient and the system's f, g."""
+        lf = np.einsum("ni,ni->n", grad, ev["f"])
+        lg = np.einsum("ni,nim->nm", grad, ev["g"])
+        return lf[:, None] + lg @ self.vertices.T + self.gamma * h_theta[:, None]
 
     def _chunk(self, x: np.ndarray) -> dict[str, np.ndarray]:
         ev = self.system.evaluate(x)
@@ -122,30 +211,89 @@ class FastEvaluator:
             grad = ev["grad_h"] - 2.0 * net[:, None] * gnet
         else:
             h_theta, grad = self.barrier._value_and_grad(x)
-        lf = np.einsum("ni,ni->n", grad, ev["f"])
-        lg = np.einsum("ni,nim->nm", grad, ev["g"])
-        cv = lf[:, None] + lg @ self.vertices.T + self.gamma * h_theta[:, None]
+        cv = self._condition(x, h_theta, grad, ev)
         return {"h_theta": h_theta, "h": ev["h"], "grad": grad, "c_v": cv}
 
-    def evaluate(self, x: np.ndarray, keep: tuple[str, ...] = ("h_theta", "h", "grad", "c_v")) -> dict[str, np.ndarray]:
-        """h_theta (N,), h (N,), grad (N, n), c_v (N, k) and c (N,) at points x (N, n); only ``keep`` plus c."""
-        x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+    def _map(self, fn, x: np.ndarray) -> list[dict[str, np.ndarray]]:
+        """fn on each chunk of x, in threads when there are several chunks."""
         starts = range(0, len(x), self.chunk)
 
         def run(s: int) -> dict[str, np.ndarray]:
             with np.errstate(all="ignore"):
-                part = self._chunk(x[s : s + self.chunk])
-            part["c"] = part["c_v"].max(axis=1) if part["c_v"].shape[1] else np.full(len(part["h_theta"]), np.inf)
+                return fn(x[s : s + self.chunk])
+
+        with _one_torch_thread():
+            if len(starts) > 1 and self.threads > 1:
+                with ThreadPoolExecutor(self.threads) as pool:
+                    return list(pool.map(run, starts))
+            return [run(s) for s in starts]
+
+    def evaluate(self, x: np.ndarray, keep: tuple[str, ...] = ("h_theta", "h", "grad", "c_v")) -> dict[str, np.ndarray]:
+        """h_theta (N,), h (N,), grad (N, n), c_v (N, k) and c (N,) at points x (N, n); only ``keep`` plus c."""
+        x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+
+        def run(xs: np.ndarray) -> dict[str, np.ndarray]:
+            part = self._chunk(xs)
+            part["c"] = part["c_v"].max(axis=1) if part["c_v"].shape[1] else np.full(len(xs), np.inf)
             return {k: v for k, v in part.items() if k in keep or k == "c"}
 
-        if len(starts) > 1 and self.threads > 1:
-            with ThreadPoolExecutor(self.threads) as pool:
-                parts = list(pool.map(run, starts))
-        else:
-            parts = [run(s) for s in starts]
+        parts = self._map(run, x)
         if not parts:
             return {k: np.zeros((0,)) for k in (*keep, "c")}
         return {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+
+    def _compacted_chunk(self, x: np.ndarray) -> dict[str, np.ndarray]:
+        """h, h_theta (NaN where h < 0) and c (NaN where h_theta < 0) on one chunk, each step on fewer points."""
+        N = len(x)
+        h = _run_program(self.h_program, x)[0][:, 0]
+        h_theta = np.full(N, np.nan)
+        c = np.full(N, np.nan)
+        # h_theta = h - MLP^2 <= h, also in float64 (rounding is monotone): h < 0 is outside C.
+        # NaN h is kept, so it reaches the check as a non-finite value.
+        idx1 = np.flatnonzero(~(h < 0))
+        if len(idx1) == 0:
+            return {"h": h, "h_theta": h_theta, "c": c, "outside_h": h < 0, "network": 0, "condition": 0}
+        x1 = x[idx1]
+        out, saved = self._forward(x1)
+        ht1 = h[idx1] - out * out
+        h_theta[idx1] = ht1
+        sel = np.flatnonzero(~(ht1 < 0))
+        if len(sel):
+            x2 = x1[sel]
+            if len(sel) < len(idx1):
+                saved = [(None if pre is None else _take_columns(pre, sel), _take_columns(z, sel)) for pre, z in saved]
+            gnet = self._backward(x2, saved)
+            ev = self._system_values(x2)
+            o2 = out[sel]
+            grad = ev["grad_h"] - 2.0 * o2[:, None] * gnet
+            # h_theta again from the full system program, exactly as _chunk and barrier.evaluate compute it.
+            ht2 = ev["h"] - o2 * o2
+            h_theta[idx1[sel]] = ht2
+            cv = self._condition(x2, ht2, grad, ev)
+            c[idx1[sel]] = cv.max(axis=1) if cv.shape[1] else np.inf
+        return {"h": h, "h_theta": h_theta, "c": c, "outside_h": h < 0, "network": len(idx1), "condition": len(sel)}
+
+    def evaluate_on_c(self, x: np.ndarray) -> dict[str, np.ndarray | int]:
+        """h, h_theta, c and outside_h (all (N,)) at x (N, n), and the counts ``network`` and ``condition``.
+
+        Values are exact float64 where given.  For a neural barrier h_theta is NaN where h < 0
+        (``outside_h``: outside C without the network) and c is NaN where h_theta < 0; ``network``
+        and ``condition`` count the points that needed the network and the full condition.
+        """
+        x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+        if not self.neural:
+            # An analytic h_theta is not below h: nothing can be skipped.
+            ev = self.evaluate(x, keep=("h_theta", "h"))
+            n = len(x)
+            return {"h": ev["h"], "h_theta": ev["h_theta"], "c": ev["c"], "outside_h": np.zeros(n, dtype=bool),
+                    "network": n, "condition": n}
+        parts = self._map(self._compacted_chunk, x)
+        if not parts:
+            return {"h": np.zeros(0), "h_theta": np.zeros(0), "c": np.zeros(0), "outside_h": np.zeros(0, dtype=bool),
+                    "network": 0, "condition": 0}
+        result: dict = {k: np.concatenate([p[k] for p in parts]) for k in ("h", "h_theta", "c", "outside_h")}
+        result.update({k: int(sum(p[k] for p in parts)) for k in ("network", "condition")})
+        return result
 
 
 def recheck(barrier: Barrier, points: np.ndarray, margin: float, source: str) -> list[Counterexample]:
@@ -170,15 +318,27 @@ def spread_worst(points: np.ndarray, values: np.ndarray, count: int, min_dist: n
     """Up to ``count`` points of lowest value, greedily kept apart by ``min_dist`` (per coordinate, box distance)."""
     if len(points) == 0 or count <= 0:
         return np.zeros((0, points.shape[1] if points.ndim == 2 else 0))
-    order = np.argsort(values)[: max(50 * count, 1000)]
-    chosen: list[np.ndarray] = []
-    for i in order:
-        p = points[i]
-        if all(np.any(np.abs(p - q) > min_dist) for q in chosen):
-            chosen.append(p)
-            if len(chosen) >= count:
-                break
-    return np.array(chosen)
+    keep = max(50 * count, 1000)
+    if len(values) > keep:
+        # Only the lowest `keep` values are ever looked at: partition first, sort only those.
+        part = np.argpartition(values, keep - 1)[:keep]
+        order = part[np.argsort(values[part], kind="stable")]
+    else:
+        order = np.argsort(values, kind="stable")
+    cand = points[order]
+    # Greedy in value order: take the best candidate not yet blocked, then block every candidate
+    # within min_dist of it in all coordinates.  One vector operation per chosen point.
+    blocked = np.zeros(len(cand), dtype=bool)
+    chosen: list[int] = []
+    i = 0
+    while len(chosen) < count:
+        free = np.flatnonzero(~blocked[i:])
+        if len(free) == 0:
+            break
+        i += int(free[0])
+        chosen.append(i)
+        blocked |= np.all(np.abs(cand - cand[i]) <= min_dist, axis=1)
+    return cand[chosen]
 
 
 def sampling_box(barrier: Barrier) -> tuple[np.ndarray, np.ndarray]:
@@ -230,12 +390,14 @@ def grid_check(
     if int(resolution) < 2 or int(max_points) < 1:
         raise ValueError("grid resolution must be >= 2 and max_points >= 1")
     points, axes, cell, lo, hi = _grid_points(barrier, int(resolution), int(max_points), seed)
-    ev = FastEvaluator(barrier).evaluate(points, keep=("h_theta", "h"))
+    ev = FastEvaluator(barrier).evaluate_on_c(points)
     h_theta, c = ev["h_theta"], ev["c"]
     finite = np.isfinite(h_theta) & np.isfinite(c)
     in_c = (h_theta >= 0) & finite
+    # Outside C for sure: h < 0 (h_theta not computed there) or a finite h_theta < 0 (c not needed).
+    outside = ev["outside_h"] | (np.isfinite(h_theta) & (h_theta < 0))
     # A non-finite value at a point that may lie in C is treated as a violation: nothing is shown there.
-    suspicious = ~finite & ~(np.isfinite(h_theta) & (h_theta < 0))
+    suspicious = ~finite & ~outside
     violating = (in_c & (c < margin)) | suspicious
     n_in_c = int(in_c.sum())
     n_viol = int(violating.sum())
@@ -253,6 +415,8 @@ def grid_check(
         "area_C": n_in_c * cell,
         "area_h": int((ev["h"] >= 0).sum()) * cell,
         "cell_volume": cell,
+        # How much work each point needed: the network only where h >= 0, the Jacobian, f and g only where h_theta >= 0.
+        "evaluations": {"outside_by_h": int(ev["outside_h"].sum()), "network": ev["network"], "condition": ev["condition"]},
     }
     true_safe = system.in_true_safe_set(points)
     figures["area_S"] = int(true_safe.sum()) * cell
