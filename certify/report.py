@@ -749,8 +749,9 @@ def _closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
              T(". The CBF-QP is the sampled-data filter: besides the CBF condition at the sample it enforces "
                "c_u(x_k) + kappa dt d/dt c_u(x_k) >= 0, the first-order bound of the condition at the end of the "
                "hold (kappa = "), T(_kappa_text(loop)),
-             T("), so the condition holds over the hold wherever its rate changes by less than that factor; "
-               "the rate is measured at the sample, so this is an estimate, not a proof. "
+             T("), so c_u >= 0 holds over the whole hold wherever the rate d/dt c_u stays above kappa times its "
+               "value at the sample, and then h_theta(t) >= exp(-gamma (t - t_k)) h_theta(x_k) by the comparison "
+               "lemma; the rate is measured at the sample only, so this is an estimate, not a proof. "
                "Between samples the state is observed at "), T(_observe_text(loop)),
              T(" points per hold interval. A trajectory counts as leaving C (S) only when "), H_THETA,
              T(" (h) at an observed point drops below minus the tolerance: the summed RK4 error estimate times "
@@ -862,7 +863,9 @@ def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int =
             "mean_step_ms": f["mean_step_ms"], "max_step_ms": f["max_step_ms"], "tolerance_C": f["tolerance_C"],
             "tolerance_C_integration": f["tolerance_C_integration"], "tolerance_C_between": f["tolerance_C_between"],
             "integration_error": f["integration_error_sum_max"], "steps_not_feasible": f["steps_not_feasible"],
-            "steps_infeasible_in_C": f["steps_infeasible_in_C"], "min_h_theta_samples": f["min_h_theta_samples"],
+            # Only a filter with a constraint can be infeasible; for u_des passed through the count means nothing.
+            "steps_infeasible_in_C": None if filt == "unfiltered" else f["steps_infeasible_in_C"],
+            "min_h_theta_samples": f["min_h_theta_samples"],
             "observe": f["observe"], "modes": f["modes"],
         })
         if filt == "cbf_qp":

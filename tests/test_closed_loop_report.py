@@ -66,6 +66,10 @@ def test_cbf_qp_keeps_C_and_unfiltered_leaves_S(certified_with_loop):
             tol = row["tolerance_C"]
             assert tol is not None and 0 <= tol < 1e-2
             assert h_theta.min() >= -tol, run.name
+            # Between the samples too: h_theta at every observed point of the hold intervals.
+            observed = barrier.h(run.fine_states().reshape(-1, system.n))
+            assert row["observe"] > 1 and observed.min() >= -tol and row["min_h_theta"] == pytest.approx(observed.min())
+            assert row["steps_infeasible_in_C"] == 0 and row["hold_factor"] >= 1
             assert row["left_C"] == 0 and row["left_S"] == 0
             assert np.all(np.abs(run.u) <= 1 + 1e-12)  # inputs within U = [-1, 1]
         if filt == "predictive":
@@ -93,6 +97,7 @@ def test_report_has_closed_loop_section_and_figure(report):
     md = (report / "appendix.md").read_text()
     tex = (report / "appendix.tex").read_text()
     assert "Closed loop under safety filters" in md and "No CBF-QP trajectory left C." in md
+    assert "sampled-data filter" in md and "estimate, not a proof" in md  # the bound is stated for what it is
     assert (report / "figures" / "closed_loop.png").is_file() and (report / "figures" / "closed_loop.pdf").is_file()
     assert "figures/closed_loop.png" in md and "figures/closed_loop.pdf" in tex
     # Regenerated from the JSON and figures alone, the appendix says the same.

@@ -35,7 +35,8 @@ cdot_u is exactly quadratic in u (p + q u + u' R u, from CasADi's symbolic
 Hessian of the network), so for one input the tightened feasible set is a
 union of intervals computed in closed form and the filter projects u_ref onto
 it exactly; for several inputs a short sequence of QPs linearizes the
-quadratic term and the result is re-checked exactly.  When no input meets both
+quadratic term and the result is re-checked exactly (``method="qp"`` takes that
+path for one input too: the closed form is its oracle).  When no input meets both
 constraints the input maximizing the smaller of the two is applied
 (``mode="infeasible"``; for one input over all of U, else over U's vertices).
 """
@@ -253,7 +254,7 @@ class CBFQP:
     def _solve_sampled(self, a: float, lg: np.ndarray, A2: float, B2: np.ndarray, C2: np.ndarray,
                        u_ref: np.ndarray) -> tuple[np.ndarray, str]:
         """Return the input for one state under the sampled-data constraint and its mode (nominal, fallback or infeasible)."""
-        if self.system.m == 1:
+        if self.method == "closed_form":
             u, ok = self.project_1d(a, lg[0], A2, B2[0], C2[0, 0], u_ref[0])
             return np.array([u]), "nominal" if ok else "infeasible"
         C2 = 0.5 * (C2 + C2.T)
