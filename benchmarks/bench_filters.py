@@ -1,6 +1,10 @@
-"""Time per step of each safety filter, and the lecture's closed-loop comparison, as a Markdown table.
+"""Time per step of each safety filter, the lecture's closed-loop comparison, and closed-loop invariance of the committed models.
 
-    python benchmarks/bench_filters.py [--out benchmarks/results/filters.md] [--quick]
+    python benchmarks/bench_filters.py [--out benchmarks/results/filters.md] [--quick] [--trajectories 64]
+
+The invariance section runs the committed reports/*/model.pt (where present) with the
+report's references (push-out, bang-bang), dt = 0.02 s, the plain CBF-QP (condition at
+the samples only) and the sampled-data CBF-QP (CBFQP(barrier, dt=dt)).
 
 Targets (one state per call, as a controller runs it): < 1 ms for the one-input
 closed form, < 5 ms for the Clarabel QP.  Written with the machine it ran on.
@@ -73,7 +77,11 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "filters.md"))
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
+    parser.add_argument("--trajectories", type=int, default=64,
+                        help="initial states per committed model in the invariance section (default 64)")
     args = parser.parse_args()
+    if args.trajectories < 1:
+        parser.error("--trajectories must be >= 1")
     repeat = 60 if args.quick else 400
     # One state per call: torch's intra-op threads only add synchronization (on a busy
     # 2-core machine a 32x32 matmul took 30 ms with 2 threads, 0.05 ms with 1).
@@ -104,6 +112,12 @@ def main() -> None:
          xs, us, 5.0),
         ("CBF-QP Clarabel direct", "neural 2x32 tanh", CBFQP(neural, method="qp", qp_backend="clarabel"),
          xs, us, 5.0),
+        ("CBF-QP sampled-data closed form (dt 0.02)", "quadratic (analytic)",
+         CBFQP(quad, method="closed_form", dt=0.02), xs, us, 1.0),
+        ("CBF-QP sampled-data closed form (dt 0.02)", "neural 2x32 tanh",
+         CBFQP(neural, method="closed_form", dt=0.02), xs, us, 1.0),
+        ("CBF-QP sampled-data sequential QPs (dt 0.02)", "neural 2x32 tanh",
+         CBFQP(neural, method="qp", dt=0.02), xs, us, 5.0),
         ("basic (LQR backup)", "LQR ellipse", BasicFilter(pend, qb, qb.backup, qb.switch_threshold(0.01)),
          xs, us, None),
         ("HJ least-restrictive", "braking value, 241^2 grid (double integrator)", hj, xd, ud, None),
@@ -125,6 +139,7 @@ def main() -> None:
     x0 = sample_in_set(pend, quad.h, 4 if args.quick else 10, rng)
     runs = [
         simulate(pend, CBFQP(quad), lecture_reference(pend), x0, T, dt=0.01, name="cbf_qp"),
+        simulate(pend, CBFQP(quad, dt=0.01), lecture_reference(pend), x0, T, dt=0.01, name="cbf_qp sampled-data"),
         simulate(pend, BasicFilter(pend, qb, qb.backup, qb.switch_threshold(0.01)), lecture_reference(pend), x0, T,
                  dt=0.01, safety=quad, name="basic"),
         simulate(pend, PredictiveFilter(quad, horizon=10, dt=0.05), lecture_reference(pend), x0, T, dt=0.05,
@@ -142,9 +157,12 @@ def main() -> None:
         mpc.reset()
         ok.append(mpc.plan(xi, np.zeros(1))[0] is not None)
     area_mpc = float(np.mean(ok) * np.prod(hi - lo))
-    sizes = {"cbf_qp": area_C, "basic": area_C, "unfiltered": None, "predictive": area_mpc}
+    sizes = {"cbf_qp": area_C, "cbf_qp sampled-data": area_C, "basic": area_C, "unfiltered": None,
+             "predictive": area_mpc}
     table = comparison_table(runs, sizes)
     hj_area = set_area(lambda z: hj.value(z), dint, level=hj.eps)
+
+    invariance = invariance_rows(8 if args.quick else args.trajectories)
 
     out = Path(args.out)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -162,13 +180,45 @@ def main() -> None:
         f"{pend.kernel_area:.4g}). The predictive filter's set is implicit: the states of S's box from which "
         f"the MPC (N = 10, dt = 0.05 s, cold start) is feasible, on a {pts}x{pts} grid ({area_mpc:.4g}). "
         "left_C / left_S: fraction of trajectories leaving beyond the "
-        "integration + zero-order-hold tolerance (see docs/filters.md).\n",
+        "integration + between-observed-points tolerance (see docs/filters.md).\n",
         table_markdown(table),
         f"\nHJ filter on the double integrator: {{V >= eps}} has area {hj_area:.4g} "
         f"(eps = {hj.eps:.3g}; the kernel has {dint.kernel_area:.4g}).\n",
+        f"\n## Closed-loop invariance of the committed models ({8 if args.quick else args.trajectories} "
+        "initial states uniform in C, seed 0, dt = 0.02 s, 5 s, 3 observed points inside each hold)\n",
+        "plain = CBF-QP with the condition at the samples only; sampled = `CBFQP(barrier, dt=0.02)` "
+        "(hold factor 2). left_C counts trajectories with an observed h_theta below -tol; inf_in_C = steps at a "
+        "state of C where no input met the (tightened) constraint, infeasible = all such steps (in C or not); "
+        "outside = the other steps at states outside C.\n",
+        table_markdown(invariance) if invariance else "(no committed models found)\n",
     ]
     out.write_text("\n".join(text))
     print(out.read_text())
+
+
+def invariance_rows(count: int) -> list[dict]:
+    """Return one row per committed model, reference and CBF-QP variant: exits of C and infeasible steps."""
+    from certify.report import push_out_reference
+    from pcbf_verify.checkpoint import load_model
+    from pcbf_verify.filters import BangBang
+
+    rows = []
+    for name in ("inverted_pendulum", "double_integrator"):
+        path = ROOT / "reports" / name / "model.pt"
+        if not path.is_file():
+            continue
+        barrier = load_model(path).barrier
+        system = barrier.system
+        x0 = sample_in_set(system, barrier.h, count, np.random.default_rng(0))
+        for ref_name, ref in (("push-out", push_out_reference(system)), ("bang-bang", BangBang(system))):
+            for variant, filt in (("plain", CBFQP(barrier)), ("sampled", CBFQP(barrier, dt=0.02))):
+                f = simulate(system, filt, ref, x0, 5.0, dt=0.02).figures
+                rows.append({"model": name, "u_des": ref_name, "cbf_qp": variant, "left_C": f["left_C"],
+                             "min_h_theta": f["min_h_theta"], "tol": f["tolerance_C"],
+                             "inf_in_C": f["steps_infeasible_in_C"], "infeasible": f["modes"].get("infeasible", 0),
+                             "outside": f["modes"].get("outside", 0),
+                             "mean_step_ms": f["mean_step_ms"]})
+    return rows
 
 
 if __name__ == "__main__":

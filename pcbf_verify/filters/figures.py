@@ -99,8 +99,11 @@ def plot_closed_loop(
         b.set_ylabel(f"{system.input_names[0]}(t)")
         b.set_title("input and its limits")
         c = ax[row, 2]
-        for k in range(min(max_trajectories, len(r.h_theta))):
-            c.plot(r.t, r.h_theta[k], lw=0.8)
+        # Every observed point, the ones inside the hold intervals too: a dip between samples shows.
+        hf = r.h_theta_fine if r.h_theta_fine is not None else r.h_theta
+        tf = np.linspace(r.t[0], r.t[-1], hf.shape[1])
+        for k in range(min(max_trajectories, len(hf))):
+            c.plot(tf, hf[k], lw=0.8)
         c.axhline(0, color="k", lw=0.8)
         tol = r.figures.get("tolerance_C")
         if tol:
@@ -108,8 +111,8 @@ def plot_closed_loop(
         c.set_xlabel("t [s]")
         c.set_ylabel("h_theta(x(t))")
         c.set_title("certificate along the trajectory")
-        lo = np.nanmin(r.h_theta) if np.isfinite(np.nanmin(r.h_theta)) else -1
-        c.set_ylim(max(lo, -1.0) - 0.05, np.nanmax(r.h_theta) + 0.05)
+        lo = np.nanmin(hf) if np.isfinite(np.nanmin(hf)) else -1
+        c.set_ylim(max(lo, -1.0) - 0.05, np.nanmax(hf) + 0.05)
     fig.tight_layout()
     if path is not None:
         fig.savefig(path, dpi=110)

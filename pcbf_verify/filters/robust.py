@@ -153,13 +153,15 @@ def simulate_disturbed(
     d_bar = disturbance_bound(barrier, d_max, result.x.reshape(-1, system.n))
     level = inflated_level(barrier.alpha.gamma, d_bar, margin)
     tol = level_tolerance(result, system, barrier, level)
-    left = np.any(~(result.h_theta >= level - tol[:, None]), axis=1)
+    # Every observed point counts, the ones inside the hold intervals too (simulate's ``observe``).
+    observed = result.h_theta_fine if result.h_theta_fine is not None else result.h_theta
+    left = np.any(~(observed >= level - tol[:, None]), axis=1)
     figures = {
         "d_max": float(d_max),
         "d_bar": d_bar,
         "level": level,
         "left_inflated": float(left.mean()),
-        "min_h_theta": float(result.h_theta.min()),
+        "min_h_theta": float(observed.min()),
         "tolerance": float(tol.max()),
         "left_C": result.figures["left_C"],
     }
