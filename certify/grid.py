@@ -50,24 +50,8 @@ def _one_torch_thread() -> Iterator[None]:
             torch.set_num_threads(previous)
 
 
-def _tanh_(a: torch.Tensor) -> torch.Tensor:
-    """tanh(a) in place as 2 / (1 + e^(-2a)) - 1: 1.7x faster than torch.tanh, error <= 3e-16.
-
-    e^(-2a) overflows to inf for a < -354, which gives exactly -1: the overflow is harmless.
-    """
-    a.mul_(-2.0)
-    a.exp_()
-    a.add_(1.0)
-    torch.reciprocal(a, out=a)
-    a.mul_(2.0)
-    a.sub_(1.0)
-    return a
-
-
 def _activation(name: str, a: torch.Tensor) -> torch.Tensor:
-    """The activation at pre-activations a (tanh overwrites a)."""
-    if name == "tanh":
-        return _tanh_(a)
+    """softplus or silu at pre-activations a (tanh runs folded into the weights, see _fold_tanh)."""
     if name == "softplus":
         # max(a, 0) + log1p(e^-|a|): exact in float64 everywhere (torch's softplus cuts off at a > 20).
         return torch.clamp(a, min=0.0).add_(torch.log1p(torch.exp(-torch.abs(a))))
@@ -76,13 +60,8 @@ def _activation(name: str, a: torch.Tensor) -> torch.Tensor:
     raise ValueError(f"unknown activation '{name}'")
 
 
-def _derivative(name: str, a: torch.Tensor | None, z: torch.Tensor) -> torch.Tensor:
-    """The activation's derivative from the pre-activation a and the value z (tanh needs only z)."""
-    if name == "tanh":
-        d = torch.mul(z, z)
-        d.neg_()
-        d.add_(1.0)
-        return d
+def _derivative(name: str, a: torch.Tensor) -> torch.Tensor:
+    """The derivative of softplus or silu at pre-activations a."""
     s = torch.sigmoid(a)
     if name == "softplus":
         return s
@@ -115,12 +94,12 @@ def _run_program(program: Program, x: np.ndarray) -> list[np.ndarray]:
 class FastEvaluator:
     """Batched float64 evaluation of h_theta, grad h_theta and c_v for a fixed barrier."""
 
-    def __init__(self, barrier: Barrier, chunk: int = 4096, threads: int | None = None):
+    def __init__(self, barrier: Barrier, chunk: int = 8192, threads: int | None = None):
         self.barrier = barrier
         self.system = barrier.system
         self.gamma = float(barrier.alpha.gamma)
         self.vertices = np.asarray(self.system.inputs.vertices, dtype=float)
-        # 4096 points keep a layer's (32, N) activations in cache; larger chunks were slower per point.
+        # 8192-16384 points per chunk measured fastest: fewer Python steps, a layer's (32, N) still in cache.
         self.chunk = max(1, int(chunk))
         # numpy and torch release the GIL in their kernels, so chunks run side by side in threads.
         self.threads = threads or min(2, os.cpu_count() or 1)
@@ -131,6 +110,32 @@ class FastEvaluator:
             self.center = barrier.center.detach().numpy().copy()
             self.scale = barrier.scale.detach().numpy().copy()
             self.periodic = tuple(barrier.periodic)
+            if self.activation == "tanh":
+                self._fold_tanh()
+
+    def _fold_tanh(self) -> None:
+        """Weights for tanh written as 2 r - 1 with r = 1 / (1 + e^(-2a)), the affine parts folded into the layers.
+
+        The network then runs on r: e = exp(A r_prev + B), r = 1 / (1 + e), 3 elementwise ops per layer instead
+        of 6, and tanh' = 1 - z^2 = 4 r (1 - r) with the 4 folded into the transposed weights of the sweep.
+        Scalings by 2 and 4 are exact; only the shifted biases b - W 1 are rounded (about 1e-16).
+        """
+        hidden = self.layers[:-1]
+        self.fold_forward = []
+        for k, (W, b) in enumerate(hidden):
+            if k == 0:
+                self.fold_forward.append((-2.0 * W, -2.0 * b))
+            else:
+                self.fold_forward.append((-4.0 * W, -2.0 * (b - W.sum(dim=1, keepdim=True))))
+        w, b = self.layers[-1]
+        if hidden:
+            self.fold_out = (2.0 * w, b - w.sum(dim=1, keepdim=True))
+            # Sweep: (4 w)^T first, then (4 W_l)^T for the deeper layers and W_1^T for the first.
+            self.fold_seed = (4.0 * w).T.contiguous()
+        else:  # no hidden layer: the output layer reads the features themselves
+            self.fold_out = (w, b)
+            self.fold_seed = w.T.contiguous()
+        self.fold_back = [W.T.contiguous() if k == 0 else (4.0 * W).T.contiguous() for k, (W, _) in enumerate(hidden)]
 
     @cached_property
     def h_program(self) -> Program:
@@ -159,26 +164,43 @@ class FastEvaluator:
         return torch.from_numpy(np.stack(rows, axis=0))
 
     def _forward(self, x: np.ndarray) -> tuple[np.ndarray, list[tuple[torch.Tensor | None, torch.Tensor]]]:
-        """MLP output (N,) and, per hidden layer, (pre-activation or None for tanh, activation) for the sweep."""
+        """MLP output (N,) and, per hidden layer, what the sweep needs: (pre-activation, value), for tanh (None, r).
+
+        e = exp(-2a) overflows to inf for a < -354, which gives r = 0, tanh = -1 exactly: the overflow is harmless.
+        """
         z = self._features(x)
         saved = []
+        if self.activation == "tanh":
+            for A, B in self.fold_forward:
+                z = torch.addmm(B, A, z)
+                z.exp_()
+                z.add_(1.0)
+                torch.reciprocal(z, out=z)
+                saved.append((None, z))
+            w2, c = self.fold_out
+            return torch.addmm(c, w2, z)[0].numpy(), saved
         for W, b in self.layers[:-1]:
             a = torch.addmm(b, W, z)
-            pre = None if self.activation == "tanh" else a  # only tanh works in place on a
             z = _activation(self.activation, a)
-            saved.append((pre, z))
+            saved.append((a, z))
         W_last, b_last = self.layers[-1]
         out = torch.addmm(b_last, W_last, z)[0]
         return out.numpy(), saved
 
     def _backward(self, x: np.ndarray, saved: list[tuple[torch.Tensor | None, torch.Tensor]]) -> np.ndarray:
         """Gradient of the MLP output in x (N, n) from the forward pass's saved layers (a reverse sweep)."""
-        W_last = self.layers[-1][0]
-        delta = W_last.T  # d out / d (last hidden activation), broadcast over the points
-        for (W, _), (pre, z) in zip(reversed(self.layers[:-1]), reversed(saved)):
-            d = _derivative(self.activation, pre, z)
-            d.mul_(delta)
-            delta = torch.mm(W.T, d)
+        if self.activation == "tanh":
+            delta = self.fold_seed
+            for Wt, (_, r) in zip(reversed(self.fold_back), reversed(saved)):
+                d = torch.addcmul(r, r, r, value=-1.0)  # r (1 - r) = tanh' / 4
+                d.mul_(delta)
+                delta = torch.mm(Wt, d)
+        else:
+            delta = self.layers[-1][0].T  # d out / d (last hidden activation), broadcast over the points
+            for (W, _), (pre, z) in zip(reversed(self.layers[:-1]), reversed(saved)):
+                d = _derivative(self.activation, pre)
+                d.mul_(delta)
+                delta = torch.mm(W.T, d)
         delta = delta.expand(-1, len(x)).numpy()
         xt = x.T
         grad = np.empty_like(x)
@@ -224,7 +246,8 @@ class FastEvaluator:
 
         with _one_torch_thread():
             if len(starts) > 1 and self.threads > 1:
-                with ThreadPoolExecutor(self.threads) as pool:
+                # OpenMP keeps the thread count per thread: each worker must set its own.
+                with ThreadPoolExecutor(self.threads, initializer=torch.set_num_threads, initargs=(1,)) as pool:
                     return list(pool.map(run, starts))
             return [run(s) for s in starts]
 
