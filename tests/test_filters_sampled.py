@@ -173,3 +173,35 @@ def test_bad_sampled_arguments_fail_clearly(dint, lqr_barrier, pend):
         CBFQP(b).sampled_data(np.zeros((1, 2)))
     with pytest.raises(InputError, match="finite"):
         CBFQP(b, dt=0.02)(np.array([[np.nan, 0.0]]), np.zeros((1, 1)))
+
+
+def test_several_inputs_meet_the_tightened_constraint():
+    """Quadrotor (4 inputs, 16 vertices): every accepted input meets c_u >= 0 and psi >= 0, psi by finite differences."""
+    import torch
+
+    quad = get_system("quadrotor")
+    torch.manual_seed(0)
+    b = NeuralBarrier(quad, hidden=(8,), activation="tanh")
+    dt, kappa = 0.02, 2.0
+    f = CBFQP(b, dt=dt, hold_factor=kappa)
+    rng = np.random.default_rng(4)
+    x = quad.sample_box(rng, 12)
+    u_des = rng.uniform(quad.inputs.lo, quad.inputs.hi, size=(12, quad.m))
+    res = f(x, u_des)
+    # The mapped batch and one state at a time give the same coefficients.
+    batch, single = f.sampled_data(x), f.sampled_data(x[3:4])
+    for A, B in zip(batch, single):
+        assert np.allclose(A[3], B[0], rtol=1e-12, atol=1e-12)
+    accepted = res.mode != "infeasible"
+    assert accepted.sum() >= 3 and quad.inputs.contains(res.u, tol=1e-7).all()
+    eps = 1e-5
+    for i in np.flatnonzero(accepted):
+        xi, ui = x[i : i + 1], res.u[i : i + 1]
+
+        def c_u(z):
+            hh, lf, lg = lie_derivatives(b, z)  # torch path
+            return float(lf[0] + lg[0] @ ui[0] + hh[0])
+
+        rate = (c_u(rk4_step(quad, xi, ui, eps, 0.0)) - c_u(rk4_step(quad, xi, ui, -eps, 0.0))) / (2 * eps)
+        c0 = c_u(xi)
+        assert c0 >= -1e-6 and c0 + kappa * dt * rate >= -1e-5 * (1 + abs(rate)), (i, res.mode[i])

@@ -113,6 +113,15 @@ class CBFQP:
         R = 0.5 * ca.substitute(ca.hessian(cdot, u)[0], u, zero)
         return ca.Function("cbf_rate", [x], [h, lf, lg, p, q, R])
 
+    def _mapped(self, N: int) -> ca.Function:
+        """Return the drift-rate function mapped over N states (cached: building a map costs more than a call)."""
+        cache = self.__dict__.setdefault("_maps", {})
+        if N not in cache:
+            if len(cache) > 8:
+                cache.clear()
+            cache[N] = self._rate.map(N)
+        return cache[N]
+
     @property
     def sampled(self) -> bool:
         """Return whether the filter tightens its constraint for a zero-order hold of period dt."""
@@ -202,13 +211,14 @@ class CBFQP:
         if not np.all(np.isfinite(x)):
             raise FilterInputError("state contains NaN or inf; the filter needs finite states")
         N, m = len(x), self.system.m
-        h, lf, p = np.empty(N), np.empty(N), np.empty(N)
-        lg, q, R = np.empty((N, m)), np.empty((N, m)), np.empty((N, m, m))
-        for i, xi in enumerate(x):
-            out = self._rate(xi)
-            h[i], lf[i], p[i] = float(out[0]), float(out[1]), float(out[3])
-            lg[i], q[i] = np.asarray(out[2], dtype=float).ravel(), np.asarray(out[4], dtype=float).ravel()
-            R[i] = np.asarray(out[5], dtype=float).reshape(m, m)
+        # One call of the mapped function for the whole batch (columns = states).
+        fn = self._rate if N == 1 else self._mapped(N)
+        out = [np.asarray(v, dtype=float) for v in fn(x.T)]
+        h, lf, p = out[0].reshape(N), out[1].reshape(N), out[3].reshape(N)
+        lg = out[2].reshape(m, N, order="F").T if N > 1 else out[2].reshape(1, m)
+        q = out[4].reshape(m, N, order="F").T if N > 1 else out[4].reshape(1, m)
+        # map stacks the (m, m) blocks side by side: (m, m N).
+        R = out[5].reshape(m, N, m).transpose(1, 0, 2) if N > 1 else out[5].reshape(1, m, m)
         a = lf + self.barrier.alpha(h) - self.margin
         w = self.hold_factor * self.dt
         return h, a, lg, a + w * p, lg + w * q, w * R
