@@ -254,6 +254,7 @@ class FastEvaluator:
     def evaluate(self, x: np.ndarray, keep: tuple[str, ...] = ("h_theta", "h", "grad", "c_v")) -> dict[str, np.ndarray]:
         """h_theta (N,), h (N,), grad (N, n), c_v (N, k) and c (N,) at points x (N, n); only ``keep`` plus c."""
         x = np.asarray(x, dtype=float).reshape(-1, self.system.n)
+        _ = self.system.program  # built once, before the threads
 
         def run(xs: np.ndarray) -> dict[str, np.ndarray]:
             part = self._chunk(xs)
@@ -310,6 +311,8 @@ class FastEvaluator:
             n = len(x)
             return {"h": ev["h"], "h_theta": ev["h_theta"], "c": ev["c"], "outside_h": np.zeros(n, dtype=bool),
                     "network": n, "condition": n}
+        # Build the CasADi programs here, once: CasADi is not known to be thread-safe.
+        _ = self.h_program, self.system.program
         parts = self._map(self._compacted_chunk, x)
         if not parts:
             return {"h": np.zeros(0), "h_theta": np.zeros(0), "c": np.zeros(0), "outside_h": np.zeros(0, dtype=bool),

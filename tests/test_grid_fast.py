@@ -176,3 +176,37 @@ def test_spread_worst_equals_the_plain_greedy(n_points):
     # The reference looks at every point; the fast one at the lowest 1000, which the chosen ones lie in here.
     assert np.array_equal(fast, _spread_worst_reference(points, values, 20, d))
     assert len(spread_worst(points[:0], values[:0], 5, d)) == 0
+
+
+@pytest.mark.parametrize("activation", ["tanh", "softplus", "silu"])
+@pytest.mark.parametrize("hidden", [(), (5,), (4, 4, 4)])
+def test_compacted_path_for_other_depths(hidden, activation):
+    system = get_system("inverted_pendulum")
+    torch.manual_seed(0)
+    barrier = NeuralBarrier(system, hidden=hidden, activation=activation)
+    x = _points(system, 1000, seed=3)
+    fast = FastEvaluator(barrier, chunk=400).evaluate_on_c(x)
+    ref = barrier.evaluate(x)
+    full = ~np.isnan(fast["c"])
+    assert np.array_equal(full, ref["h_theta"] >= 0) and full.any()
+    assert np.abs(fast["c"][full] - ref["c"][full]).max() < TOL * max(1.0, np.abs(ref["c"][full]).max())
+
+
+def test_saturated_tanh_units_are_exact():
+    # Pre-activations of several hundred: e^(-2a) overflows to inf, which must still give tanh = +-1 and tanh' = 0.
+    system = get_system("double_integrator")
+    torch.manual_seed(4)
+    barrier = NeuralBarrier(system, hidden=(16, 16))
+    with torch.no_grad():
+        barrier.mlp.layers[0].weight.mul_(2000.0)
+        barrier.mlp.layers[-1].weight.mul_(0.01)
+    x = _points(system, 1000, seed=5)
+    with torch.no_grad():
+        pre = barrier.mlp.layers[0](barrier.features(torch.as_tensor(x)))
+    assert float(pre.abs().max()) > 400
+    fast = FastEvaluator(barrier).evaluate_on_c(x)
+    ref = barrier.evaluate(x)
+    full = ~np.isnan(fast["c"])
+    assert np.array_equal(full, ref["h_theta"] >= 0) and full.any()
+    assert np.all(np.isfinite(fast["c"][full]))
+    assert np.abs(fast["c"][full] - ref["c"][full]).max() < TOL * max(1.0, np.abs(ref["c"][full]).max())
