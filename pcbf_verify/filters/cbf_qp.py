@@ -19,8 +19,8 @@ Sampled data (``dt`` given).  A digital controller holds u for dt seconds, and
 the continuous condition c_u(x) = L_f h + L_g h u + alpha(h) >= 0 met only at
 the sampling instant does not keep C: along the held flow c_u drifts, and with
 the constraint active (c_u = 0 at every sample) a steady drift rate -r makes h
-settle near -r dt / (2 gamma) below 0, not one step's dip.  (The committed
-pendulum report showed this: min h_theta = -0.0085, 50 x the old per-step
+settle near -r dt / (2 gamma) below 0, 1/(gamma dt) times one step's dip.  (The committed
+pendulum report showed this: min h_theta = -0.0085, 4 x the old per-step
 tolerance.)  With ``dt`` the filter enforces, besides c_u(x_k) >= margin,
 
     c_u(x_k) + kappa dt cdot_u(x_k) >= margin,   cdot_u = grad c_u . (f + g u),
