@@ -84,11 +84,13 @@ class _ScalarConstants(NumpyBackend):
 def _run_program(program: Program, x: np.ndarray) -> list[np.ndarray]:
     """Each output of a one-input program at points x (N, n), as (N, nnz) in column-major order."""
     inputs = [[x[:, j] for j in range(x.shape[1])]]
-    outs = program.run(_ScalarConstants(), inputs, len(x))
-    return [
-        np.stack([np.broadcast_to(v, (len(x),)) for v in values], axis=1) if values else np.zeros((len(x), 0))
-        for values in outs
-    ]
+    result = []
+    for values in program.run(_ScalarConstants(), inputs, len(x)):
+        out = np.empty((len(x), len(values)))
+        for j, v in enumerate(values):
+            out[:, j] = v  # a scalar (constant output) broadcasts
+        result.append(out)
+    return result
 
 
 class FastEvaluator:
@@ -226,7 +228,7 @@ class FastEvaluator:
         return lf[:, None] + lg @ self.vertices.T + self.gamma * h_theta[:, None]
 
     def _chunk(self, x: np.ndarray) -> dict[str, np.ndarray]:
-        ev = self.system.evaluate(x)
+        ev = self._system_values(x)
         if self.neural:
             net, gnet = self._network(x)
             h_theta = ev["h"] - net * net

@@ -210,3 +210,15 @@ def test_saturated_tanh_units_are_exact():
     assert np.array_equal(full, ref["h_theta"] >= 0) and full.any()
     assert np.all(np.isfinite(fast["c"][full]))
     assert np.abs(fast["c"][full] - ref["c"][full]).max() < TOL * max(1.0, np.abs(ref["c"][full]).max())
+
+
+@pytest.mark.parametrize("name", ["double_integrator", "inverted_pendulum", "pendulum_lqr", "quadrotor"])
+def test_system_values_are_bitwise_those_of_system_evaluate(name):
+    system = get_system(name)
+    evaluator = FastEvaluator(NeuralBarrier(system, hidden=(4,)))
+    x = system.sample_box(np.random.default_rng(7), 2000)
+    fast, ref = evaluator._system_values(x), system.evaluate(x)
+    for key in ("f", "g", "h", "grad_h"):
+        assert fast[key].shape == ref[key].shape and np.array_equal(fast[key], ref[key]), key
+    h_only = FastEvaluator(NeuralBarrier(system, hidden=(4,))).evaluate_on_c(x)["h"]
+    assert np.array_equal(h_only, ref["h"])
