@@ -14,10 +14,10 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Iterator
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import contextmanager
 from functools import cached_property
-from typing import Iterator
 
 import casadi as ca
 import numpy as np
@@ -199,7 +199,7 @@ class FastEvaluator:
                 delta = torch.mm(Wt, d)
         else:
             delta = self.layers[-1][0].T  # d out / d (last hidden activation), broadcast over the points
-            for (W, _), (pre, z) in zip(reversed(self.layers[:-1]), reversed(saved)):
+            for (W, _), (pre, _z) in zip(reversed(self.layers[:-1]), reversed(saved)):
                 d = _derivative(self.activation, pre)
                 d.mul_(delta)
                 delta = torch.mm(W.T, d)
