@@ -25,17 +25,27 @@ def feasibility_terms(
     """Per-point feasibility loss, the mask of points counted, and c.
 
     The loss is max(0, margin - c(x)) on points with h_theta >= -band, plus, with
-    ``exit_weight``, w * max(0, h_theta + band) at the violating ones.  A violating
-    point is fixed either by raising c or by leaving C; the second term pushes on
-    h_theta directly, so the boundary of C moves in where the condition fails instead
-    of waiting for the hinge alone to reshape the gradient field.
+    ``exit_weight``, w * max(0, sqrt(h + band) - |MLP(x)|) at the violating ones.  A
+    violating point is fixed either by raising c or by leaving C; the second term
+    pushes it out directly, so the boundary of C moves in where the condition fails
+    instead of waiting for the hinge alone to reshape the gradient field.
+
+    The exit term is written in the network's own units: h_theta + band >= 0 is
+    |MLP| <= sqrt(h + band), the same set, but the gradient of |MLP| does not vanish
+    where MLP is near 0 (the gradient of h_theta = h - MLP^2 does, as 2 MLP grad MLP),
+    which is exactly where C still coincides with S and violating points sit on
+    S's boundary (measured on the pendulum: a training run could not push them out
+    and collapsed C instead).
     """
     c, h_theta = barrier.condition_torch(x, values, create_graph=True)
     counted = (h_theta >= -band).detach()
     violating = (counted & (c < margin)).detach()
     hinge = torch.relu(margin - c) * counted
-    if exit_weight > 0:
-        hinge = hinge + exit_weight * torch.relu(h_theta + band) * violating
+    if exit_weight > 0 and bool(violating.any()):
+        idx = torch.nonzero(violating).squeeze(1)
+        reach = torch.sqrt(torch.clamp(values["h"][idx] + band, min=0.0))
+        push = exit_weight * torch.relu(reach - barrier.network(x[idx]).abs())
+        hinge = hinge.index_add(0, idx, push)
     return hinge, counted, c
 
 

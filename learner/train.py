@@ -44,7 +44,8 @@ class TrainConfig:
     margin: float = 0.005  # training margin m_train > the certified margin, so the proof has slack
     band: float = 0.0  # the condition is trained on {h_theta >= -band}
     exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
-    lr: float = 3e-3
+    lr: float = 1e-2
+    init_scale: float = 3.0  # first-layer weights x this at initialization: features sharp enough for C's edge
     lr_final_factor: float = 0.1  # the learning rate decays linearly to lr * this over the run
     lambda_feas: float = 10.0
     lambda_vol: float = 1.0
@@ -55,6 +56,7 @@ class TrainConfig:
     eps_adapt: float = 0.02  # per log interval: eps grows by this factor while samples violate, shrinks otherwise
     eps_width: float = 0.2  # eps_lb = (1 - eps_width) * eps_ub when adapting
     violation_tolerance: float = 0.001  # the fraction of violating samples eps adaptation aims at
+    eps_cap: float | None = 1.5  # eps_ub never grows above this times its first value (None: unbounded)
     final_volume_weight: float = 0.05
     seed: int = 0
     log_every: int = 10
@@ -74,6 +76,10 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 0")
         if not (self.lr > 0 and self.gamma > 0 and self.margin >= 0 and self.band >= 0 and self.beta > 0):
             raise ValueError("lr, gamma, beta must be > 0 and margin, band >= 0")
+        if not self.init_scale > 0:
+            raise ValueError("init_scale must be > 0")
+        if self.eps_cap is not None and not self.eps_cap >= 1:
+            raise ValueError("eps_cap must be >= 1 (or None)")
         self.hidden = tuple(int(w) for w in self.hidden)
 
     def to_dict(self) -> dict:
@@ -118,9 +124,17 @@ def seed_everything(seed: int) -> tuple[np.random.Generator, torch.Generator]:
 
 
 def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarrier:
-    """A fresh network whose output starts near zero, so C starts near S."""
+    """A fresh network whose output starts near zero, so C starts near S.
+
+    The first layer starts ``init_scale`` times steeper than torch's default: C's edge
+    must follow the kernel's boundary within a few hundredths of the state range, and
+    Adam (steps of about lr per weight) takes most of the run to grow weights that far
+    from the default scale (measured: 3x gives 92% instead of 89% of the double
+    integrator's kernel at equal iterations, see docs/training.md).
+    """
     barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(config.gamma))
     with torch.no_grad():
+        barrier.mlp.layers[0].weight.mul_(config.init_scale)
         barrier.mlp.layers[-1].weight.mul_(0.1)
         barrier.mlp.layers[-1].bias.zero_()
     return barrier
@@ -150,6 +164,7 @@ class Trainer:
             self.add_hard_points(hard_set)
         self.eps_ub = config.eps_ub
         self.eps_lb = config.eps_lb
+        self.eps_first = config.eps_ub
         self._violations: list[float] = []
         self.start = time.perf_counter()
         self.step_count = 0
@@ -210,7 +225,7 @@ class Trainer:
             region = 3
         else:
             if self.eps_ub is None:
-                self.eps_ub = float(loss_vol.detach())
+                self.eps_ub = self.eps_first = float(loss_vol.detach())
                 self.eps_lb = (1 - cfg.eps_width) * self.eps_ub if cfg.eps_adapt > 0 else cfg.eps_lb
             g_v = _flat_grad(loss_vol, self.params, retain=True)
             g_f = _flat_grad(loss_feas, self.params, retain=False)
@@ -258,6 +273,11 @@ class Trainer:
         self._violations.clear()
         factor = 1 + cfg.eps_adapt if mean > cfg.violation_tolerance else 1 - cfg.eps_adapt
         self.eps_ub *= factor
+        if cfg.eps_cap is not None and self.eps_first is not None:
+            # Violations that shrinking C does not remove (noise, or points the network cannot
+            # reach yet) would otherwise raise eps without end and collapse C; the hard set, the
+            # exit term and the feasibility-first finish deal with them instead.
+            self.eps_ub = min(self.eps_ub, cfg.eps_cap * self.eps_first)
         self.eps_lb = (1 - cfg.eps_width) * self.eps_ub
 
     def phases(self) -> list[tuple[str, int]]:

@@ -73,6 +73,9 @@ def build_parser():
     p.add_argument("--gamma", type=_finite_float, default=d.gamma, help="alpha(s) = gamma s")
     p.add_argument("--margin", type=_finite_float, default=d.margin, help="training margin of the condition")
     p.add_argument("--lr", type=_finite_float, default=d.lr)
+    p.add_argument("--init-scale", type=_finite_float, default=d.init_scale, help="first-layer weights x this at initialization")
+    p.add_argument("--eps-cap", type=_cap, default=d.eps_cap,
+                   help="eps_ub grows at most to this times its first value ('none': unbounded)")
     p.add_argument("--lambda-feas", type=_finite_float, default=d.lambda_feas)
     p.add_argument("--lambda-vol", type=_finite_float, default=d.lambda_vol)
     p.add_argument("--beta", type=_finite_float, default=d.beta)
@@ -103,6 +106,13 @@ def make_progress(total: int, enabled: bool, desc: str):
             bar.refresh()
 
     return bar, callback
+
+
+def _cap(text: str) -> float | None:
+    """A float >= 1, or None for 'none'."""
+    if text.strip().lower() == "none":
+        return None
+    return _finite_float(text)
 
 
 def _limit_torch_threads() -> None:
@@ -139,6 +149,8 @@ def _config_from_args(args):
             gamma=args.gamma,
             margin=args.margin,
             lr=args.lr,
+            init_scale=args.init_scale,
+            eps_cap=args.eps_cap,
             lambda_feas=args.lambda_feas,
             lambda_vol=args.lambda_vol,
             beta=args.beta,
