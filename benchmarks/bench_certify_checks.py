@@ -128,6 +128,9 @@ def _markdown(results: dict, command: str) -> str:
         if "baseline_grid_check_seconds" in c:
             row += f" {c['baseline_grid_check_evals_per_s']:.3g} | {c['baseline_grid_check_evals_per_cpu_s']:.3g} |"
         lines.append(row)
+    if results.get("baseline_rev"):
+        lines += ["", f"Baseline: `certify/grid.py` at git revision `{results['baseline_rev']}`, timed in the same run on "
+                  "the same models (same load)."]
     nlp = [c for c in results["cases"] if "nlp_seconds_per_start" in c]
     if nlp:
         lines += ["", "| system | model | IPOPT starts | s per start | failed solves | build s | s with cached solver |",
@@ -155,7 +158,7 @@ def main(argv: list[str] | None = None) -> dict:
     info["load_average_start"] = [round(v, 2) for v in os.getloadavg()]
     info["platform"] = platform.platform()
     baseline = _baseline_grid_check(args.baseline_rev) if args.baseline_rev else None
-    results: dict = {"machine": info, "cases": []}
+    results: dict = {"machine": info, "baseline_rev": args.baseline_rev, "cases": []}
     for name in args.systems.split(","):
         system = get_system(name)
         for label, barrier in _models(name, args.random_only):
