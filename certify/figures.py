@@ -70,8 +70,17 @@ def _mark_counterexamples(ax, cert: dict) -> list:
 
 
 def _save(fig: Figure, folder: Path, stem: str) -> str:
-    fig.savefig(folder / f"{stem}.png", dpi=150, bbox_inches="tight")
-    fig.savefig(folder / f"{stem}.pdf", bbox_inches="tight")
+    """Write the figure as PNG and PDF, cropped to one tight box (legends outside the axes included); return the stem.
+
+    The box is computed once for both files: ``bbox_inches="tight"`` would draw the figure
+    an extra time per file, and drawing is most of a report's figure time.
+    """
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+
+    canvas = fig.canvas if isinstance(fig.canvas, FigureCanvasAgg) else FigureCanvasAgg(fig)
+    box = fig.get_tightbbox(canvas.get_renderer()).padded(0.1)  # 0.1 in: savefig's own pad_inches default
+    fig.savefig(folder / f"{stem}.png", dpi=150, bbox_inches=box)
+    fig.savefig(folder / f"{stem}.pdf", bbox_inches=box)
     return stem
 
 
