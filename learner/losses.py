@@ -7,15 +7,21 @@ import torch
 from pcbf_verify.barrier import NeuralBarrier
 
 
-def volume_loss(barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor | None = None, clamp: float | None = None):
-    """L_vol = mean delta_theta(x_i); with ``clamp``, mean min(delta, h + clamp).
+def volume_loss(
+    barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor | None = None, clamp: float | None = None, leak: float = 0.01
+):
+    """L_vol = mean delta_theta(x_i); with ``clamp``, mean of min(delta, h + clamp) + leak * max(0, delta - h - clamp).
 
-    The clamped form stops charging for delta far above h (points well outside C,
-    where its size does not matter) while still charging every point that C loses.
+    The clamped form stops charging in full for delta far above h (points well outside
+    C, where its size does not matter) while still charging every point that C loses.
+    The small ``leak`` keeps a gradient there: with a hard clamp a C that has become
+    empty with delta > h + clamp everywhere gets no gradient at all and never grows
+    back (measured: boundary sampling on the double integrator ended with C empty).
     """
     delta = barrier.delta(x)
     if clamp is not None and h is not None:
-        delta = torch.minimum(delta, h + clamp)
+        cap = h + clamp
+        delta = torch.minimum(delta, cap) + leak * torch.relu(delta - cap)
     return delta.mean()
 
 

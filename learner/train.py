@@ -32,6 +32,7 @@ class TrainConfig:
     sampling: str = "inside"
     volume_domain: str = "S"  # where L_vol is sampled: all of S (penalizes shrinking C) or C only (the source)
     volume_clamp: float | None = 0.05  # on S: charge min(delta, h + clamp) (None: plain mean delta)
+    volume_leak: float = 0.01  # ... plus this times what delta exceeds h + clamp by (a gradient that regrows an empty C)
     iterations: int = 1500
     init_iterations: int = 300  # linear-combination initialization (the source's first phase)
     final_iterations: int = 100  # feasibility-first finish: ends on the feasible side
@@ -76,6 +77,8 @@ class TrainConfig:
                 raise ValueError(f"{name} must be >= 0")
         if not (self.lr > 0 and self.gamma > 0 and self.margin >= 0 and self.band >= 0 and self.beta > 0):
             raise ValueError("lr, gamma, beta must be > 0 and margin, band >= 0")
+        if not self.volume_leak >= 0:
+            raise ValueError("volume_leak must be >= 0")
         if not self.init_scale > 0:
             raise ValueError("init_scale must be > 0")
         if self.eps_cap is not None and not self.eps_cap >= 1:
@@ -202,7 +205,7 @@ class Trainer:
         if cfg.volume_domain == "C" and inside.any():
             loss_vol = volume_loss(self.barrier, x_s[inside])
         else:
-            loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp)
+            loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp, cfg.volume_leak)
         parts = [feasibility_terms(self.barrier, x, v, cfg.margin, cfg.band, w) for x, v, w in self._feasibility_batches(x_s, v_s)]
         hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
         loss_feas = hinge.sum() / max(int(counted.sum()), 1)

@@ -147,3 +147,49 @@ def test_config_rejects_nonsense():
         TrainConfig(method="magic")
     with pytest.raises(InputError):
         get_system("double_integrator", {"no_such_param": 1.0})
+
+
+def test_exit_term_pushes_violators_out_even_where_the_network_is_zero():
+    """At violating points where MLP = 0 (C touches S there), h_theta = h - MLP^2 has zero gradient in theta.
+
+    The exit term, written as sqrt(h) - |MLP|, must still move the network there; the
+    reference is torch's gradient of the plain form max(0, h_theta), which is exactly zero.
+    """
+    from learner.losses import feasibility_terms
+
+    system = get_system("double_integrator")
+    barrier = make_barrier(system, TrainConfig(**SMALL))
+    with torch.no_grad():
+        for layer in barrier.mlp.layers:
+            layer.weight.zero_()
+            layer.bias.zero_()
+        barrier.mlp.layers[-1].bias.fill_(1e-12)  # MLP = 1e-12 everywhere: C = S up to rounding
+    x = torch.tensor([[4.5, 3.0], [-4.5, -3.0]], dtype=torch.float64)  # in S, moving into its wall: c < 0
+    values = {k: torch.as_tensor(v) for k, v in system.evaluate(x.numpy()).items()}
+    params = list(barrier.mlp.parameters())
+    hinge, counted, c = feasibility_terms(barrier, x, values, margin=0.0, exit_weight=1.0)
+    assert bool(counted.all()) and bool((c < 0).all())
+    grads = torch.autograd.grad(hinge.sum(), params, allow_unused=True)
+    exit_norm = sum(float(g.abs().sum()) for g in grads if g is not None)
+    _, h_theta = barrier.condition_torch(x, values, create_graph=True)
+    plain = torch.autograd.grad(torch.relu(h_theta).sum(), params, allow_unused=True)
+    plain_norm = sum(float(g.abs().sum()) for g in plain if g is not None)
+    assert plain_norm < 1e-10 < 1e-3 < exit_norm
+
+
+def test_volume_loss_keeps_a_gradient_where_c_is_empty():
+    """With the clamp, points with delta far above h + clamp still pull delta down (by the leak), so C can regrow."""
+    from learner.losses import volume_loss
+
+    system = get_system("double_integrator")
+    barrier = make_barrier(system, TrainConfig(**SMALL))
+    with torch.no_grad():
+        barrier.mlp.layers[-1].bias.fill_(3.0)  # delta ~ 9 >> h + 0.05 everywhere: C is empty
+    x = torch.as_tensor(system.sample_box(np.random.default_rng(0), 200))
+    h = torch.as_tensor(system.h_values(x.numpy()))
+    assert bool((h - barrier.delta(x) < 0).all())
+    bias = barrier.mlp.layers[-1].bias
+    (g_leak,) = torch.autograd.grad(volume_loss(barrier, x, h, 0.05, 0.01), [bias])
+    (g_hard,) = torch.autograd.grad(volume_loss(barrier, x, h, 0.05, 0.0), [bias])
+    assert float(g_hard.abs().sum()) == 0.0
+    assert float(g_leak.sum()) > 0  # descending it lowers the bias, so delta falls toward h
