@@ -48,7 +48,7 @@ class LoopConfig:
     finetune_iterations: int = 300
     neighbours: int = 16
     neighbour_radius: float = 0.01  # as a fraction of the width of X per state
-    margin_growth: float = 1.5  # the training margin grows after an inconclusive proof
+    margin_growth: float = 1.25  # the training margin grows by this after a round that is not certified
     expand_iterations: int = 0  # after a certified round: Pareto steps that try to grow C (0: stop at the first certificate)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
 
@@ -231,7 +231,11 @@ def run_loop(
             hard = [np.array([c.x for c in found])] if found else []
             if proof is not None and proof.status == "inconclusive":
                 hard.append(_box_centres(proof.artifacts.get("undecided")))
-                train_margin *= loop.margin_growth
+            # Counterexamples (or undecided boxes) show c dipping below the certified margin where
+            # the sampled training saw no violation: a larger training margin lifts c everywhere, not
+            # only at the points found (measured on the double integrator: with the margin fixed,
+            # new counterexamples kept appearing beside the fixed ones for 6 rounds).
+            train_margin *= loop.margin_growth
             points = np.concatenate([h for h in hard if h.size]) if any(h.size for h in hard) else np.zeros((0, system.n))
             rng = np.random.default_rng([config.seed, index])  # per round, so a resumed run draws the same clouds
             trainer.add_hard_points(neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng))
