@@ -9,7 +9,6 @@ in closed loop.
 
 from __future__ import annotations
 
-import casadi as ca
 import numpy as np
 import pytest
 
@@ -84,7 +83,7 @@ def test_drift_rate_equals_finite_difference_along_the_held_flow(pend):
         rate = ((A2 - a) + (B2 - lg)[:, 0] * u0 + C2[:, 0, 0] * u0**2) / 0.02  # p + q u + R u^2
         eps = 1e-5
 
-        def c_u(z):
+        def c_u(z, u0=u0):
             hh, lf, lgg = lie_derivatives(b, z)  # torch autograd path, independent of the CasADi Hessian
             return lf + lgg[:, 0] * u0 + hh
 
@@ -198,7 +197,7 @@ def test_several_inputs_meet_the_tightened_constraint():
     for i in np.flatnonzero(accepted):
         xi, ui = x[i : i + 1], res.u[i : i + 1]
 
-        def c_u(z):
+        def c_u(z, ui=ui):
             hh, lf, lg = lie_derivatives(b, z)  # torch path
             return float(lf[0] + lg[0] @ ui[0] + hh[0])
 
