@@ -49,16 +49,6 @@ def grid(system, points=201):
 
 
 @pytest.fixture(scope="module")
-def pend():
-    return get_system("pendulum_lqr")
-
-
-@pytest.fixture(scope="module")
-def dint():
-    return get_system("double_integrator")
-
-
-@pytest.fixture(scope="module")
 def pend_lqr(pend):
     return lqr_backup(pend)
 

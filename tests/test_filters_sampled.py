@@ -20,16 +20,6 @@ from pcbf_verify.systems import get_system
 
 
 @pytest.fixture(scope="module")
-def pend():
-    return get_system("pendulum_lqr")
-
-
-@pytest.fixture(scope="module")
-def dint():
-    return get_system("double_integrator")
-
-
-@pytest.fixture(scope="module")
 def lqr_barrier(pend):
     return lqr_backup(pend).barrier(gamma=1.0)
 
