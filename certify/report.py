@@ -815,15 +815,12 @@ def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int =
 
     from pcbf_verify.filters import CBFQP, PredictiveFilter, Unfiltered
     from pcbf_verify.filters.base import FilterInputError
-    from pcbf_verify.filters.simulate import BangBang, lecture_reference, sample_in_set, simulate
+    from pcbf_verify.filters.simulate import BangBang, initial_states_in_c, lecture_reference, simulate
 
     started = time.perf_counter()
     system = barrier.system
     rng = np.random.default_rng(seed)
-    try:
-        x0 = sample_in_set(system, barrier.h, count, rng)
-    except FilterInputError:
-        raise FilterInputError("the barrier's set C looks empty: no initial state for the closed loop") from None
+    x0 = initial_states_in_c(barrier, count, rng)
     references = {"push-out": "the vertex of U that lowers h fastest (leaves S without a filter)"}
     refs = [("push-out", push_out_reference(system))]
     try:

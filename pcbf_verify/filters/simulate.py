@@ -101,6 +101,14 @@ class RandomVertices:
 # --- sampling ----------------------------------------------------------------
 
 
+def initial_states_in_c(barrier, count: int, rng: np.random.Generator) -> np.ndarray:
+    """Return ``count`` states of C = {h_theta >= 0} by rejection; FilterInputError (one line) when C looks empty."""
+    try:
+        return sample_in_set(barrier.system, barrier.h, count, rng)
+    except FilterInputError:
+        raise FilterInputError("the barrier's set C looks empty: rejection sampling found no initial state") from None
+
+
 def sample_in_set(
     system, value: Callable[[np.ndarray], np.ndarray], count: int, rng: np.random.Generator,
     level: float = 0.0, box: tuple | None = None, max_rounds: int = 200,
@@ -419,10 +427,7 @@ def closed_loop_experiment(
 
     system = barrier.system
     rng = np.random.default_rng(seed)
-    try:
-        x0 = sample_in_set(system, barrier.h, count, rng)
-    except FilterInputError:
-        raise FilterInputError("the barrier's set C looks empty: rejection sampling found no initial state") from None
+    x0 = initial_states_in_c(barrier, count, rng)
     try:
         reference, name = lecture_reference(system), "lecture"
         t_final = 8.0 if t_final is None else t_final
