@@ -58,6 +58,9 @@ class TrainConfig:
     eps_width: float = 0.2  # eps_lb = (1 - eps_width) * eps_ub when adapting
     violation_tolerance: float = 0.001  # the fraction of violating samples eps adaptation aims at
     eps_cap: float | None = 1.5  # eps_ub never grows above this times its first value (None: unbounded)
+    collapse_steps: int = 50  # this many consecutive steps with no sample in C count as a collapse ...
+    collapse_restarts: int = 2  # ... and restart training from a fresh network, at most this often,
+    restart_lr_factor: float = 0.3  # with the learning rate times this
     final_volume_weight: float = 0.05
     seed: int = 0
     log_every: int = 10
@@ -81,6 +84,8 @@ class TrainConfig:
             raise ValueError("volume_leak must be >= 0")
         if not self.init_scale > 0:
             raise ValueError("init_scale must be > 0")
+        if self.collapse_steps < 1 or self.collapse_restarts < 0 or not 0 < self.restart_lr_factor <= 1:
+            raise ValueError("collapse_steps >= 1, collapse_restarts >= 0 and 0 < restart_lr_factor <= 1 are required")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
         self.hidden = tuple(int(w) for w in self.hidden)
@@ -103,6 +108,7 @@ class History:
     volume_fraction: list = field(default_factory=list)  # fraction of samples of S inside C
     violation_fraction: list = field(default_factory=list)  # fraction of samples of C with c < margin
     seconds: list = field(default_factory=list)
+    restarts: list = field(default_factory=list)  # (step, new lr) of each restart after a collapse of C
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -298,8 +304,26 @@ class Trainer:
             group["lr"] = cfg.lr * scale
 
     def run(self, progress: Callable[[int, int, dict], None] | None = None) -> NeuralBarrier:
+        """Train through the phases; after a collapse of C, restart from a fresh network at a lower learning rate.
+
+        A collapse (no sample of S inside C for ``collapse_steps`` steps) does not heal: the
+        feasibility loss is zero on an empty C and the volume loss's gradient there is only
+        its small leak.  Measured on pendulum_lqr (whose S is mostly outside the kernel): at
+        lr = 1e-2 the linear-combination start emptied C within 200 steps; at 3e-3 it trains.
+        """
+        while not self._run_phases(progress):
+            cfg = self.config
+            cfg.lr *= cfg.restart_lr_factor
+            self.history.restarts.append([self.step_count, cfg.lr])
+            self._reset_network()
+        return self.barrier
+
+    def _run_phases(self, progress) -> bool:
+        """Run every phase; return False (early) when C collapsed and a restart is left."""
+        cfg = self.config
         total = sum(n for _, n in self.phases())
-        done = 0
+        done = empty = 0
+        can_restart = len(self.history.restarts) < cfg.collapse_restarts
         for phase, count in self.phases():
             for _ in range(count):
                 self.set_lr(done / max(total - 1, 1))
@@ -307,7 +331,23 @@ class Trainer:
                 done += 1
                 if progress is not None:
                     progress(done, total, {"phase": phase, **info})
-        return self.barrier
+                empty = empty + 1 if info["volume_fraction"] == 0 else 0
+                if can_restart and empty >= cfg.collapse_steps and phase != "feasibility":
+                    return False
+        return True
+
+    def _reset_network(self) -> None:
+        """A fresh network, optimizer and generators from the seed (the pool and the hard set stay)."""
+        cfg = self.config
+        self.rng, self.generator = seed_everything(cfg.seed)
+        self.barrier = make_barrier(self.system, cfg)
+        self.params = [p for p in self.barrier.mlp.parameters()]
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
+        self.eps_ub = self.eps_first = cfg.eps_ub
+        self.eps_lb = cfg.eps_lb
+        self._violations.clear()
+        self.step_count = 0
+        self.history = History(restarts=self.history.restarts)  # the curves of the run that counts
 
 
 def train(

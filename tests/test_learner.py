@@ -193,3 +193,43 @@ def test_volume_loss_keeps_a_gradient_where_c_is_empty():
     (g_hard,) = torch.autograd.grad(volume_loss(barrier, x, h, 0.05, 0.0), [bias])
     assert float(g_hard.abs().sum()) == 0.0
     assert float(g_leak.sum()) > 0  # descending it lowers the bias, so delta falls toward h
+
+
+def test_collapse_of_c_restarts_from_a_fresh_network_at_a_lower_lr(monkeypatch):
+    """An emptied C restarts training (fresh network from the seed, lr x 0.3), at most collapse_restarts times."""
+    import learner.train as train_module
+
+    starts = []
+    real_make = train_module.make_barrier
+
+    def recording_make(system, config):
+        barrier = real_make(system, config)
+        starts.append({k: v.clone() for k, v in barrier.mlp.state_dict().items()})
+        return barrier
+
+    monkeypatch.setattr(train_module, "make_barrier", recording_make)
+    system = get_system("double_integrator")
+    trainer = Trainer(system, TrainConfig(**{**SMALL, "collapse_steps": 3, "collapse_restarts": 2}))
+    real_step = trainer.step
+    trainer.step = lambda phase: {**real_step(phase), "volume_fraction": 0.0}  # every step: "no sample in C"
+    first = trainer.barrier
+    trainer.run()
+    lr0 = TrainConfig().lr
+    assert trainer.barrier is not first
+    assert [r[0] for r in trainer.history.restarts] == [3, 3]
+    assert trainer.history.restarts[0][1] == pytest.approx(lr0 * 0.3)
+    assert trainer.history.restarts[1][1] == pytest.approx(lr0 * 0.09)
+    assert trainer.config.lr == pytest.approx(lr0 * 0.09)
+    assert trainer.step_count == SMALL["iterations"]  # the last attempt ran to the end: no restart was left
+    assert len(trainer.history.iteration) and trainer.history.iteration[0] == 1  # curves of the last attempt only
+    # Every attempt starts from the seed's fresh network, the same weights each time.
+    assert len(starts) == 3
+    assert all(torch.equal(st[k], starts[0][k]) for st in starts[1:] for k in starts[0])
+
+
+def test_no_restart_when_c_never_empties():
+    system = get_system("double_integrator")
+    trainer = Trainer(system, TrainConfig(**SMALL))
+    trainer.run()
+    assert trainer.history.restarts == []
+    assert trainer.config.lr == TrainConfig().lr
