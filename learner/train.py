@@ -164,18 +164,23 @@ class Trainer:
         self.rng, self.generator = seed_everything(config.seed)
         self.barrier = barrier if barrier is not None else make_barrier(system, config)
         self.pool = SafeSetPool(system, config.pool_size, self.rng)
-        self.params = [p for p in self.barrier.mlp.parameters()]
-        self.optimizer = torch.optim.Adam(self.params, lr=config.lr)
+        self._start_network(self.barrier)
         self.history = History()
         self.hard_x = torch.zeros((0, system.n), dtype=torch.float64)
         self.hard_values: dict = {}
         if hard_set is not None and len(hard_set):
             self.add_hard_points(hard_set)
-        self.eps_ub = config.eps_ub
-        self.eps_lb = config.eps_lb
-        self.eps_first = config.eps_ub
-        self._violations: list[float] = []
         self.start = time.perf_counter()
+
+    def _start_network(self, barrier: NeuralBarrier) -> None:
+        """Train ``barrier`` from step 0: its optimizer, Omega_beta's band and the step counter start afresh."""
+        cfg = self.config
+        self.barrier = barrier
+        self.params = [p for p in barrier.mlp.parameters()]
+        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
+        self.eps_ub = self.eps_first = cfg.eps_ub
+        self.eps_lb = cfg.eps_lb
+        self._violations: list[float] = []
         self.step_count = 0
 
     def add_hard_points(self, points: np.ndarray) -> None:
@@ -338,15 +343,8 @@ class Trainer:
 
     def _reset_network(self) -> None:
         """A fresh network, optimizer and generators from the seed (the pool and the hard set stay)."""
-        cfg = self.config
-        self.rng, self.generator = seed_everything(cfg.seed)
-        self.barrier = make_barrier(self.system, cfg)
-        self.params = [p for p in self.barrier.mlp.parameters()]
-        self.optimizer = torch.optim.Adam(self.params, lr=cfg.lr)
-        self.eps_ub = self.eps_first = cfg.eps_ub
-        self.eps_lb = cfg.eps_lb
-        self._violations.clear()
-        self.step_count = 0
+        self.rng, self.generator = seed_everything(self.config.seed)
+        self._start_network(make_barrier(self.system, self.config))
         self.history = History(restarts=self.history.restarts)  # the curves of the run that counts
 
 
