@@ -1,4 +1,4 @@
-"""Report figures (PNG for Markdown, PDF for LaTeX): sets, margin heat map, proof boxes, training history.
+"""Report figures (PNG for Markdown, PDF for LaTeX): sets, margin heat map, proof boxes, training history, loop rounds.
 
 Each figure is drawn with the object-oriented matplotlib API (no pyplot state), so
 reports can be written from any thread and never open a window.  Systems with more
@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-FIGURE_ORDER = ("sets", "margin", "proof", "robust_proof", "closed_loop", "training")
+FIGURE_ORDER = ("sets", "margin", "proof", "robust_proof", "closed_loop", "training", "loop")
 SET_RESOLUTION = 401  # points per axis for the set and margin figures drawn from a barrier
 MAX_PIXELS = 800  # images are downsampled to this many pixels per axis to keep PDFs small
 PROOF_COLOURS = {"proved": "#4daf4a", "outside": "#d9d9d9", "undecided": "#e41a1c"}
@@ -381,6 +381,73 @@ def training_figure(history: Any, folder: Path) -> str | None:
     return _save(fig, folder, "training")
 
 
+MAX_LOOP_TICKS = 40  # beyond this many rounds, label every k-th one only
+
+
+def _loop_tick_label(row: dict) -> str:
+    return str(row["round"]) if row["kind"] == "round" else f"{row['round']}\n{row['kind']}"
+
+
+def loop_figure(cert: dict, folder: Path) -> str | None:
+    """Draw the learn-verify loop's rounds (coverage or area of C, min c, counterexamples, certified); return the stem."""
+    from certify.report import loop_held_index, loop_record
+
+    loop = loop_record(cert)
+    if loop is None or not loop["rounds"]:
+        return None
+    rows = loop["rounds"]
+    x = np.arange(len(rows))
+    with_kernel = any(r["coverage"] is not None for r in rows)
+    size = np.array([np.nan if r["coverage"] is None else 100 * r["coverage"] for r in rows] if with_kernel
+                    else [r["area_C"] for r in rows], dtype=float)
+    min_c = np.array([np.nan if r["min_margin"] is None else r["min_margin"] for r in rows], dtype=float)
+    cex = np.array([r["counterexamples"] for r in rows], dtype=float)
+    certified = np.array([r["certified"] for r in rows], dtype=bool)
+    held = loop_held_index(loop)
+
+    fig = Figure(figsize=(max(6.0, min(12.0, 0.45 * len(rows) + 3.0)), 5.2))
+    top = fig.add_subplot(2, 1, 1)
+    bottom = fig.add_subplot(2, 1, 2, sharex=top)
+    top.plot(x, size, marker="o", color="#377eb8", linewidth=1.2, markersize=4)
+    top.set_ylabel("coverage of K [%]" if with_kernel else "area of C", fontsize=9)
+    bars = bottom.twinx()
+    bars.bar(x, cex, width=0.6, color="#e41a1c", alpha=0.25)
+    bars.set_ylabel("counterexamples", fontsize=9, color="#e41a1c")
+    bars.tick_params(labelsize=7)
+    bars.set_ylim(0, max(1.0, float(cex.max())) * 1.15)
+    bottom.set_zorder(bars.get_zorder() + 1)  # the line over the bars of the twin axis
+    bottom.patch.set_visible(False)
+    bottom.plot(x, min_c, marker="o", color="#4d4d4d", linewidth=1.2, markersize=4)
+    margin = loop.get("margin")
+    bottom.axhline(0.0 if margin is None else margin, color="black", linewidth=0.8, linestyle="dashed")
+    bottom.set_ylabel("min c on the grid", fontsize=9)
+    for ax, values in ((top, size), (bottom, min_c)):
+        ok = certified & np.isfinite(values)
+        ax.plot(x[ok], values[ok], "*", color="#4daf4a", markersize=13, markeredgecolor="#1b5e20", zorder=5)
+        if held is not None and np.isfinite(values[held]):
+            ax.plot([x[held]], [values[held]], "o", markersize=18, markerfacecolor="none", markeredgecolor="black",
+                    markeredgewidth=1.5, zorder=6)
+        ax.grid(alpha=0.3)
+        ax.tick_params(labelsize=7)
+    step = max(1, math.ceil(len(rows) / MAX_LOOP_TICKS))
+    bottom.set_xticks(x[::step], [_loop_tick_label(r) for r in rows[::step]], fontsize=7)
+    top.tick_params(labelbottom=False)
+    bottom.set_xlabel("round (in the order run)", fontsize=9)
+    handles = [Line2D([], [], color="#377eb8", marker="o", markersize=4, label="coverage" if with_kernel else "area of C"),
+               Line2D([], [], color="#4d4d4d", marker="o", markersize=4, label="min c"),
+               Line2D([], [], color="black", linestyle="dashed", linewidth=0.8,
+                      label=f"c = {0.0 if margin is None else margin:g} (loop margin)"),
+               Patch(facecolor="#e41a1c", alpha=0.25, label="counterexamples"),
+               Line2D([], [], linestyle="none", marker="*", color="#4daf4a", markeredgecolor="#1b5e20", markersize=11,
+                      label="certified")]
+    if held is not None:
+        handles.append(Line2D([], [], linestyle="none", marker="o", markersize=12, markerfacecolor="none",
+                              markeredgecolor="black", label="in the model file"))
+    top.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.12, 1.0), fontsize=8, frameon=False)
+    top.set_title("Learn–verify loop (from the model file)", fontsize=10)
+    return _save(fig, folder, "loop")
+
+
 def make_figures(cert: dict, folder: Path, artifacts: dict[str, dict] | None = None, barrier=None,
                  history: Any = None, closed_loop_runs: list | None = None) -> list[str]:
     """Write every figure the inputs allow into ``folder``; return the stems written, in FIGURE_ORDER."""
@@ -395,5 +462,6 @@ def make_figures(cert: dict, folder: Path, artifacts: dict[str, dict] | None = N
                      title="Robust proof: boxes on the inflated set"),
         closed_loop_figure(closed_loop_runs, barrier, folder),
         training_figure(history, folder),
+        loop_figure(cert, folder),
     ]
     return [stem for stem in written if stem]

@@ -88,6 +88,124 @@ def dumps_certificate(cert: dict) -> str:
     return json.dumps(cert, indent=2, allow_nan=False) + "\n"
 
 
+# ----------------------------------------------------------------------------- the learn-verify loop
+
+
+MAX_LOOP_ROWS = 500  # a model file is untrusted: a hostile one must not blow up the report
+_LOOP_TEXT_LIMIT = 40
+
+
+def _loop_int(value: Any) -> int | None:
+    """Return a non-negative integer (an integral float counts) or None."""
+    if isinstance(value, bool):
+        return None
+    if isinstance(value, int):
+        return value if value >= 0 else None
+    if isinstance(value, float) and math.isfinite(value) and value >= 0 and value == int(value):
+        return int(value)
+    return None
+
+
+def _loop_float(value: Any) -> float | None:
+    """Return a finite float or None (bools, strings, tensors and NaN are not numbers here)."""
+    if isinstance(value, bool) or not isinstance(value, (int, float)):
+        return None
+    value = float(value)
+    return value if math.isfinite(value) else None
+
+
+def _loop_text(value: Any) -> str | None:
+    """Return a short one-line string or None."""
+    if not isinstance(value, str) or not value.strip():
+        return None
+    return " ".join(value.split())[:_LOOP_TEXT_LIMIT]
+
+
+def loop_round_summary(row: Any) -> dict | None:
+    """Return one round of the loop record as plain JSON values, or None when the row is malformed.
+
+    A row is kept when ``round`` and ``counterexamples`` are non-negative integers, ``area_C`` a
+    finite number and ``certified`` a bool; ``kind`` defaults to "round" (files before scale
+    checks); any other field that is not of its type becomes null.  Counterexample points are dropped.
+    """
+    if not isinstance(row, dict):
+        return None
+    index, count = _loop_int(row.get("round")), _loop_int(row.get("counterexamples"))
+    area, certified = _loop_float(row.get("area_C")), row.get("certified")
+    kind = _loop_text(row["kind"]) if "kind" in row else "round"
+    if index is None or count is None or area is None or not isinstance(certified, bool) or kind is None:
+        return None
+    return {
+        "round": index, "kind": kind, "seconds": _loop_float(row.get("seconds")), "area_C": area,
+        "coverage": _loop_float(row.get("coverage")), "leak": _loop_float(row.get("leak")),
+        "min_margin": _loop_float(row.get("min_margin")), "counterexamples": count,
+        "proof": _loop_text(row.get("proof")), "edge": _loop_text(row.get("edge")),
+        "undecided_boxes": _loop_int(row.get("undecided_boxes")), "certified": certified,
+        "train_margin": _loop_float(row.get("train_margin")),
+    }
+
+
+def loop_summary(loop: Any) -> dict | None:
+    """Return the compact learn-verify loop record for the certificate, or None when the file has none.
+
+    ``rounds`` keeps the well-formed rows (at most MAX_LOOP_ROWS), ``skipped_rows`` counts the
+    others, ``best_round``/``best_kind``/``best_area_C`` name the certified round whose network the
+    file holds (None when no round certified), ``margin`` is the margin the loop certified against.
+    """
+    if not isinstance(loop, dict) or "rounds" not in loop:
+        return None
+    rows = loop["rounds"] if isinstance(loop["rounds"], (list, tuple)) else []
+    kept = [r for r in map(loop_round_summary, rows[:MAX_LOOP_ROWS]) if r is not None]
+    skipped = len(rows) - len(kept)
+    best = loop.get("best")
+    best_round = _loop_int(best.get("round")) if isinstance(best, dict) else None
+    best_kind = _loop_text(best.get("kind")) if isinstance(best, dict) and best_round is not None else None
+    best_area = _loop_float(best.get("area_C")) if isinstance(best, dict) and best_round is not None else None
+    config = loop.get("config")
+    margin = _loop_float(config.get("margin")) if isinstance(config, dict) else None
+    return {"rounds": kept, "skipped_rows": skipped, "best_round": best_round, "best_kind": best_kind,
+            "best_area_C": best_area, "margin": margin}
+
+
+def loop_record(cert: dict) -> dict | None:
+    """Return the certificate's learn-verify loop entry with only well-formed rounds, or None when it has none."""
+    model = cert.get("model") if isinstance(cert, dict) else None
+    if not isinstance(model, dict):
+        return None
+    training = model.get("training")
+    loop = training.get("loop") if isinstance(training, dict) else None
+    if not isinstance(loop, dict):
+        return None
+    rows = loop.get("rounds") if isinstance(loop.get("rounds"), list) else []
+    kept = [r for r in map(loop_round_summary, rows) if r is not None]
+    skipped = _loop_int(loop.get("skipped_rows")) or 0
+    best_round = _loop_int(loop.get("best_round"))
+    return {"rounds": kept, "skipped_rows": skipped + len(rows) - len(kept), "best_round": best_round,
+            "best_kind": _loop_text(loop.get("best_kind")) if best_round is not None else None,
+            "best_area_C": _loop_float(loop.get("best_area_C")) if best_round is not None else None,
+            "margin": _loop_float(loop.get("margin"))}
+
+
+def loop_held_index(loop: dict) -> int | None:
+    """Return the position in ``loop["rounds"]`` of the certified row whose network the model file holds, or None.
+
+    Several rows may share a round number (a round and the scale checks after it): the row of
+    ``best_kind`` wins where the file names it, then the one whose area of C is the file's best area,
+    else the certified row of that round with the largest C.
+    """
+    best = loop.get("best_round")
+    if best is None:
+        return None
+    rows = [(i, r) for i, r in enumerate(loop["rounds"]) if r["round"] == best and r["certified"]]
+    if loop.get("best_kind") is not None:
+        rows = [(i, r) for i, r in rows if r["kind"] == loop["best_kind"]] or rows
+    target = loop.get("best_area_C")
+    if target is not None:
+        return min(rows, key=lambda item: abs(item[1]["area_C"] - target))[0] if rows else None
+    return max(rows, key=lambda item: item[1]["area_C"])[0] if rows else None
+
+
+
 # ----------------------------------------------------------------------------- the folder
 
 
@@ -540,6 +658,11 @@ def _figure_caption(stem: str, cert: dict) -> list[Seg]:
                   "each, ringed when few)."), *note]
     if stem == "training":
         return [T("Training history from the model file: every numeric series it records, by record index.")]
+    if stem == "loop":
+        return [T("Learn–verify loop, one point per round in the order run (scale checks labelled by their kind): "
+                  "coverage of the viability kernel, or the area of C where no kernel is known (top); the smallest c "
+                  "on the loop's grid and the number of counterexamples (bottom). Filled stars mark certified rounds, "
+                  "the ring the round whose network the model file holds.")]
     if stem == "robust_proof":
         level = (cert.get("robust") or {}).get("level")
         return [T("Boxes of the robust proof on the inflated set {"), H_THETA, T(" "), GEQ, T(" "), N(level),
@@ -592,7 +715,10 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
         ["architecture", [C(_compact(model.get("architecture"))) if model.get("architecture") else T("n/a")]],
     ]
     if model.get("training"):
-        rows.append(["training", [C(_compact(model["training"], 240))]])
+        # The loop's rounds have their own section; here they would only crowd out the settings.
+        shown = {k: v for k, v in model["training"].items() if k != "loop"} if isinstance(model["training"], dict) \
+            else model["training"]
+        rows.append(["training", [C(_compact(shown, 240))]])
     doc.table(["Item", "Value"], rows, "lp{0.68\\linewidth}", small=True)
 
     doc.subsection("Checks")
@@ -625,7 +751,7 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
     else:
         doc.para(T("No set figure was drawn for this run."))
     for stem in figure_names:
-        if stem not in placed and stem not in ("training", "closed_loop"):
+        if stem not in placed and stem not in ("training", "closed_loop", "loop"):
             doc.figure(stem, _figure_caption(stem, cert))
             placed.add(stem)
 
@@ -670,6 +796,7 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
     if "training" in figure_names:
         doc.subsection("Training")
         doc.figure("training", _figure_caption("training", cert), width="\\linewidth")
+    _loop_block(doc, cert, figure_names)
 
     doc.subsection("Timings, seeds and versions")
     timings = cert.get("timings", {})
@@ -677,6 +804,60 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
     doc.para(T("Seeds: "), C(_compact(cert.get("seeds", {}))), T("."))
     doc.table(["package", "version"], [[[C(k)], [T(str(v))]] for k, v in cert.get("versions", {}).items()], "ll")
     return doc.render()
+
+
+def _loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
+    """The learn-verify loop of pcbf-train --rounds: one table row per round, the round the file holds, the figure."""
+    loop = loop_record(cert)
+    if loop is None:
+        return
+    doc.subsection("Learn–verify loop")
+    rounds = loop["rounds"]
+    margin = loop.get("margin")
+    kinds = list(dict.fromkeys(r["kind"] for r in rounds if r["kind"] != "round"))
+    checks = sum(r["kind"] != "round" for r in rounds)
+    also = f" and {checks} further check(s) ({', '.join(kinds[:3])}{', ...' if len(kinds) > 3 else ''})" if checks else ""
+    doc.para(T(f"The model file records {len(rounds) - checks} round(s){also} of the learn–verify loop of "
+               "pcbf-train --rounds. Each row ran the loop's fast checks (a coarse grid, a few IPOPT starts and, when they found nothing, a "
+               "short interval proof of the condition and the edge rule"),
+             T("" if margin is None else f" at margin {margin:g}"),
+             T("); a round's counterexamples joined the training set before the next fine-tune. A round counts as certified "
+               "when both proofs passed on a non-empty C. The verdict of this report rests on this run's own checks "
+               "above, not on the loop's."))
+    if loop["skipped_rows"]:
+        doc.para(B(f"{loop['skipped_rows']} malformed row(s) of the model file's loop record were left out."))
+    held = loop_held_index(loop)
+    if held is not None:
+        row = rounds[held]
+        kind = "" if row["kind"] == "round" else f" ({row['kind']})"
+        cov = [] if row["coverage"] is None else [T(", coverage "), N(100 * row["coverage"]), T(" % of the kernel")]
+        doc.para(T(f"The model file holds the network certified in round {row['round']}{kind}: area of C "),
+                 N(row["area_C"]), *cov, T("."))
+    elif loop["best_round"] is not None:
+        doc.para(B(f"The model file names round {loop['best_round']} as its certified round, but the record holds no "
+                   "certified row of that round."))
+    elif rounds:
+        doc.para(T(f"No round of the loop certified its network; the model file holds the network that the last "
+                   f"round (round {rounds[-1]['round']}) checked."))
+    if not rounds:
+        doc.para(T("The loop record holds no well-formed round."))
+        return
+    with_kernel = any(r["coverage"] is not None for r in rounds)
+    head = ["round", "kind", *(["coverage %", "leak"] if with_kernel else ["area of C"]), "min c", "cex", "proof",
+            "certified", "seconds", "train m"]
+    body = []
+    for i, r in enumerate(rounds):
+        size = [[N(None if r["coverage"] is None else 100 * r["coverage"])], [N(r["leak"])]] if with_kernel \
+            else [[N(r["area_C"])]]
+        body.append([[N(r["round"])], [T(r["kind"])], *size, [N(r["min_margin"])], [N(r["counterexamples"])],
+                     [T(r["proof"] or "n/a")], [B("yes (in file)")] if i == held else [N(r["certified"])],
+                     [N(None if r["seconds"] is None else round(r["seconds"], 2))], [N(r["train_margin"])]])
+    doc.table(head, body, "rl" + "r" * (len(head) - 6) + "llrr", small=True)
+    doc.para(T("Columns: min c = the smallest c on the loop's grid of C (n/a when C was empty), cex = counterexamples "
+               "found, proof = the interval proof of the condition (not run when the grid or IPOPT had already found a "
+               "counterexample), train m = the margin training aimed for in that round."))
+    if "loop" in figure_names:
+        doc.figure("loop", _figure_caption("loop", cert))
 
 
 def _robust_block(doc: Doc, cert: dict, figure_names: list[str], placed: set[str]) -> None:

@@ -192,14 +192,24 @@ def training_summary(training: dict, history: dict) -> dict:
 
 
 def model_info_for(loaded, path: Path) -> dict:
-    """Return the model_info handed to certify_barrier: path, sha256, architecture, training summary."""
+    """Return the model_info handed to certify_barrier: path, sha256, architecture, training summary.
+
+    The learn-verify loop's rounds (files written by ``pcbf-train --rounds``) go into the
+    training summary as ``loop``: certify_barrier passes ``training`` through to the certificate.
+    """
+    from certify.report import loop_summary
+
     payload = loaded.payload
+    training = training_summary(loaded.training, loaded.history)
+    loop = loop_summary(payload.get("loop"))
+    if loop is not None:
+        training["loop"] = loop
     return {
         "path": str(path),
         "sha256": file_sha256(path),
         "kind": "neural",
         "architecture": dict(payload.get("architecture", {})),
-        "training": training_summary(loaded.training, loaded.history),
+        "training": training,
     }
 
 
