@@ -45,6 +45,7 @@ class TrainConfig:
     margin: float = 0.005  # training margin m_train > the certified margin, so the proof has slack
     band: float = 0.0  # the condition is trained on {h_theta >= -band}
     exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
+    hard_exit_weight: float = 0.2  # the same at the hard set (the loop's counterexamples): fix them by raising c first
     lr: float = 1e-2
     init_scale: float = 3.0  # first-layer weights x this at initialization: features sharp enough for C's edge
     lr_final_factor: float = 0.1  # the learning rate decays linearly to lr * this over the run
@@ -82,6 +83,8 @@ class TrainConfig:
             raise ValueError("lr, gamma, beta must be > 0 and margin, band >= 0")
         if not self.volume_leak >= 0:
             raise ValueError("volume_leak must be >= 0")
+        if not (self.exit_weight >= 0 and self.hard_exit_weight >= 0):
+            raise ValueError("exit_weight and hard_exit_weight must be >= 0")
         if not self.init_scale > 0:
             raise ValueError("init_scale must be > 0")
         if self.collapse_steps < 1 or self.collapse_restarts < 0 or not 0 < self.restart_lr_factor <= 1:
@@ -196,6 +199,12 @@ class Trainer:
 
         Boundary samples lie on {h_theta = 0}, where pushing them out of C only shrinks C,
         so the boundary baseline trains them with the hinge alone, as Liu et al. do.
+
+        The hard set (counterexamples and a cloud around each) gets a weaker exit term: at full
+        weight it dents C around every counterexample at once, and the fine-tune gave back
+        0.7 points of the double integrator's kernel; at 0.2 the counterexamples are fixed
+        mostly by raising c (measured over seeds 0-2: certified coverage 96.8 % on average
+        instead of 96.2 %, see docs/training.md).
         """
         cfg = self.config
         if cfg.sampling == "boundary":
@@ -204,7 +213,7 @@ class Trainer:
         else:
             batches = [(x_s, v_s, cfg.exit_weight)]
         if len(self.hard_x):
-            batches.append((self.hard_x, self.hard_values, cfg.exit_weight))
+            batches.append((self.hard_x, self.hard_values, cfg.hard_exit_weight))
         return batches
 
     def losses(self):

@@ -73,6 +73,9 @@ def build_parser():
     p.add_argument("--gamma", type=_finite_float, default=d.gamma, help="alpha(s) = gamma s")
     p.add_argument("--margin", type=_finite_float, default=d.margin, help="training margin of the condition")
     p.add_argument("--lr", type=_finite_float, default=d.lr)
+    p.add_argument("--exit-weight", type=_finite_float, default=d.exit_weight, help="weight of the term that pushes violating samples out of C")
+    p.add_argument("--hard-exit-weight", type=_finite_float, default=d.hard_exit_weight,
+                   help="the same at the loop's counterexamples (the hard set)")
     p.add_argument("--init-scale", type=_finite_float, default=d.init_scale, help="first-layer weights x this at initialization")
     p.add_argument("--eps-cap", type=_cap, default=d.eps_cap,
                    help="eps_ub grows at most to this times its first value ('none': unbounded)")
@@ -149,6 +152,8 @@ def _config_from_args(args):
             gamma=args.gamma,
             margin=args.margin,
             lr=args.lr,
+            exit_weight=args.exit_weight,
+            hard_exit_weight=args.hard_exit_weight,
             init_scale=args.init_scale,
             eps_cap=args.eps_cap,
             lambda_feas=args.lambda_feas,

@@ -111,3 +111,90 @@ def test_best_certified_model_is_never_replaced_by_a_worse_one(tmp_path, monkeyp
         assert torch.equal(got, want)
     assert saved.payload["loop"]["best"]["round"] == 0
     assert "area of C 50.000" in result.summary_line()
+
+
+def test_the_hard_set_gets_its_own_exit_weight():
+    """Samples keep exit_weight; the loop's counterexamples (the hard set) are trained with hard_exit_weight."""
+    from learner.train import Trainer
+
+    system = get_system("double_integrator")
+    cfg = TrainConfig(iterations=10, init_iterations=2, final_iterations=2, samples=64, pool_size=500, hidden=(4,),
+                      exit_weight=0.7, hard_exit_weight=0.1)
+    trainer = Trainer(system, cfg, hard_set=np.array([[1.0, 2.0], [-1.0, 0.5]]))
+    x_s, v_s = trainer.pool.subset(cfg.samples, trainer.generator)
+    batches = trainer._feasibility_batches(x_s, v_s)
+    assert [w for _, _, w in batches] == [0.7, 0.1]
+    assert torch.equal(batches[1][0], trainer.hard_x)
+    with pytest.raises(ValueError):
+        TrainConfig(hard_exit_weight=-1.0)
+
+
+def test_scaled_copy_contains_c_and_keeps_the_original():
+    """h - s^2 MLP^2 >= h - MLP^2 for s < 1: the scaled set contains C; the original network is untouched."""
+    system = get_system("double_integrator")
+    barrier = load_model("reports/double_integrator/model.pt").barrier
+    before = _weights(barrier)
+    g = np.linspace(-6, 6, 121)
+    P, V = np.meshgrid(g, g, indexing="ij")
+    x = np.stack([P.ravel(), V.ravel()], 1)
+    h0 = barrier.h(x)
+    scaled = pipeline.scaled_copy(barrier, 0.9)
+    h1 = scaled.h(x)
+    assert np.all(h1 >= h0 - 1e-12)
+    assert np.count_nonzero(h1 >= 0) > np.count_nonzero(h0 >= 0)
+    net0 = barrier.network(torch.as_tensor(x)).detach().numpy()
+    assert np.allclose(scaled.network(torch.as_tensor(x)).detach().numpy(), 0.9 * net0, atol=1e-12)
+    for a, b in zip(before, _weights(barrier)):
+        assert torch.equal(a, b)
+    assert system.name == barrier.system.name
+
+
+def _fake_checks(outcomes, seen):
+    """A _round_checks stand-in: each call takes (certified?, area) from ``outcomes`` and records the network."""
+
+    def fake(barrier, loop, seed):
+        ok, area = next(outcomes)
+        seen.append([t.detach().clone() for t in barrier.mlp.state_dict().values()])
+        grid = CheckResult("grid", "passed" if ok else "failed", "", 0.0,
+                           {"area_C": area, "coverage": area / 59.63, "min_margin": 0.1, "points_in_C": 1000})
+        if ok:
+            return grid, grid, CheckResult("proof", "passed", "", 0.0, {"undecided_boxes": 0}), CheckResult("edge", "passed", "", 0.0), []
+        return grid, grid, None, None, [Counterexample([4.0, 3.0], 0.1, -0.5, "grid", True)]
+
+    return fake
+
+
+def test_growth_by_scaling_keeps_the_first_scale_that_certifies(tmp_path, monkeypatch):
+    """Round 0 certifies; scale 0.9 is refuted, 0.95 certifies a larger set: the file holds the 0.95-scaled network."""
+    system = get_system("double_integrator")
+    seen = []
+    monkeypatch.setattr(pipeline, "_round_checks", _fake_checks(iter([(True, 50.0), (False, 53.0), (True, 52.0)]), seen))
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.95, 0.9, 0.99)),
+                      tmp_path / "m.pt", verbose=False)
+    assert [(r.kind, r.certified) for r in result.rounds] == [("round", True), ("scale 0.9", False), ("scale 0.95", True)]
+    assert [r.round for r in result.rounds] == [0, 1, 2]
+    # The tries scale the certified network's last layer; the file holds the certified 0.95 try.
+    w_last, b_last = seen[0][-2], seen[0][-1]
+    assert torch.allclose(seen[1][-2], 0.9 * w_last) and torch.allclose(seen[2][-1], 0.95 * b_last)
+    saved = load_model(tmp_path / "m.pt")
+    for got, want in zip(_weights(saved.barrier), seen[2]):
+        assert torch.equal(got, want)
+    assert saved.payload["loop"]["best"]["round"] == 2
+    assert [r["kind"] for r in saved.payload["loop"]["rounds"]] == ["round", "scale 0.9", "scale 0.95"]
+
+
+def test_growth_by_scaling_never_replaces_the_certificate_with_a_refuted_try(tmp_path, monkeypatch):
+    system = get_system("double_integrator")
+    seen = []
+    monkeypatch.setattr(pipeline, "_round_checks", _fake_checks(iter([(True, 50.0), (False, 53.0), (False, 52.0)]), seen))
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.9, 0.95)),
+                      tmp_path / "m.pt", verbose=False)
+    assert result.certified and len(result.rounds) == 3
+    saved = load_model(tmp_path / "m.pt")
+    for got, want in zip(_weights(saved.barrier), seen[0]):
+        assert torch.equal(got, want)
+    assert saved.payload["loop"]["best"]["round"] == 0
+    with pytest.raises(ValueError):
+        LoopConfig(grow_scales=(1.0,))
