@@ -836,6 +836,8 @@ def _loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
     elif loop["best_round"] is not None:
         doc.para(B(f"The model file names round {loop['best_round']} as its certified round, but the record holds no "
                    "certified row of that round."))
+    elif any(r["certified"] for r in rounds):
+        doc.para(B("The loop record does not name the round whose network the model file holds."))
     elif rounds:
         doc.para(T(f"No round of the loop certified its network; the model file holds the network that the last "
                    f"round (round {rounds[-1]['round']}) checked."))
