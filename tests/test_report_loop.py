@@ -237,3 +237,19 @@ def test_pcbf_certify_on_the_example_and_on_a_hostile_loop(example, tmp_path, ca
     md = (out2 / "appendix.md").read_text()
     assert "malformed row(s)" in md and "does not name the round whose network" in md
     assert json.loads((out2 / "certificate.json").read_text())["model"]["training"]["loop"]["best_round"] is None
+
+
+def test_without_a_kernel_the_loop_shows_the_area_of_c(tmp_path, monkeypatch):
+    rows = [{**GOOD, "round": i, "coverage": None, "leak": None, "area_C": 10.0 + i} for i in range(3)]
+    cert = with_loop({"rounds": rows, "best": None})
+    md, _ = render_appendix(cert, ["loop"])
+    table = loop_table(md)
+    assert "| round | kind | area of C | min c |" in md and "coverage %" not in md
+    assert [float(r[2]) for r in table] == [10.0, 11.0, 12.0]
+    assert "No round of the loop certified its network; the model file holds the network that the last round (round 2)" in md
+    drawn = {}
+    monkeypatch.setattr(figures, "_save", lambda fig, folder, stem: drawn.setdefault(stem, fig) and stem)
+    assert figures.loop_figure(cert, tmp_path) == "loop"
+    top = drawn["loop"].axes[0]
+    assert top.get_ylabel() == "area of C"
+    np.testing.assert_allclose(top.lines[0].get_ydata(), [10.0, 11.0, 12.0])
