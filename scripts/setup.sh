@@ -15,18 +15,33 @@ fi
 if [ ! -x .venv/bin/python ]; then
   "$PY" -m venv .venv
 fi
-if ! .venv/bin/python -c "import pcbf_verify, certify, learner, pytest, jax, hj_reachability" >/dev/null 2>&1 \
-   || [ "${PCBF_REINSTALL:-0}" = 1 ]; then
+# find_spec, not import: importing jax and torch here would cost every command that runs set-up 4-6 s.
+if ! .venv/bin/python -c "import importlib.util as u, sys; sys.exit(any(u.find_spec(m) is None for m in
+    ('pcbf_verify', 'certify', 'learner', 'pytest', 'jax', 'hj_reachability', 'torch', 'casadi', 'cvxpy')))" >/dev/null 2>&1 \
+   || [ ! -x .venv/bin/pcbf-certify ] || [ "${PCBF_REINSTALL:-0}" = 1 ]; then
   .venv/bin/python -m pip install -q --upgrade pip
   # --only-binary torch: never build torch from source, and never pick an sdist by accident.
   .venv/bin/python -m pip install -q -c constraints.txt --only-binary torch -e ".[test,hj]"
 fi
 # A CUDA torch on a CPU-only machine is gigabytes of dead weight and not the version the tests pin.
 .venv/bin/python - <<'PY'
+# torch/version.py is read, not imported (importing torch takes seconds): __version__ and cuda are plain literals there.
+import ast
+import importlib.util
+import pathlib
 import sys
-import torch
-if torch.version.cuda is not None:
-    sys.exit(f"setup: torch {torch.__version__} is a CUDA build; install the CPU wheel torch==2.13.0+cpu")
-if not torch.__version__.startswith("2.13.0"):
-    sys.exit(f"setup: torch {torch.__version__} installed, constraints.txt pins 2.13.0")
+spec = importlib.util.find_spec("torch")
+values = {}
+for node in ast.parse((pathlib.Path(spec.origin).parent / "version.py").read_text()).body:
+    target = node.targets[0] if isinstance(node, ast.Assign) else getattr(node, "target", None)
+    if isinstance(target, ast.Name) and getattr(node, "value", None) is not None:
+        try:
+            values[target.id] = ast.literal_eval(node.value)
+        except ValueError:
+            pass
+version = values.get("__version__", "unknown")
+if values.get("cuda", "unknown") is not None:
+    sys.exit(f"setup: torch {version} is a CUDA build (or unreadable); install the CPU wheel torch==2.13.0+cpu")
+if not str(version).startswith("2.13.0"):
+    sys.exit(f"setup: torch {version} installed, constraints.txt pins 2.13.0")
 PY
