@@ -58,9 +58,13 @@ def run(systems, methods, samplings, rounds: int, volume_domain: str = "S") -> l
                     start = time.perf_counter()
                     result = run_loop(system, TrainConfig(method=method, sampling=sampling, volume_domain=volume_domain), LoopConfig(rounds=rounds), out, verbose=False)
                     seconds = time.perf_counter() - start
+                    held = [r for r in result.rounds if r.certified]
                     row = {
                         "system": name, "method": method, "sampling": sampling, "volume_domain": volume_domain, "loop_certified": result.certified,
-                        "rounds": len(result.rounds), "loop_seconds": seconds, **grid_quality(result.barrier),
+                        # Train/fine-tune rounds only; the output-scale checks after a certificate are counted apart.
+                        "rounds": sum(r.kind == "round" for r in result.rounds), "scale_checks": sum(r.kind != "round" for r in result.rounds),
+                        "held": max(held, key=lambda r: r.area_C).kind if held else None,
+                        "loop_seconds": seconds, **grid_quality(result.barrier),
                     }
                     row.update(certification_row(result.barrier))
                     rows.append(row)
@@ -73,28 +77,60 @@ def markdown(rows: list[dict], info: dict) -> str:
         "# Learn-verify loop and certification benchmark",
         "",
         f"Machine: {machine_line(info)}. Command: `python benchmarks/bench_loop.py`. Defaults of `pcbf-train --rounds 6` "
-        "and of `pcbf-certify`; seed 0; one torch thread. Coverage and leak on a 1000 x 1000 grid against the analytic kernel.",
+        "and of `pcbf-certify`; seed 0; one torch thread. Coverage and leak on a 1000 x 1000 grid against the analytic kernel. "
+        "Rounds: train/fine-tune rounds; held: the certified network in the file (round as trained, or its output scaled by s).",
         "",
-        "| system | method | sampling | loop: certified (sound) | rounds | loop s | coverage | leak | pcbf-certify verdict | certify s | grid s (points/s) | nlp s (100 starts) | proof s (boxes) |",
-        "|---|---|---|---|---|---|---|---|---|---|---|---|---|",
+        "| system | method | sampling | loop: certified (sound) | rounds | held | loop s | coverage | leak | pcbf-certify verdict | certify s | grid s (points/s) | nlp s (100 starts) | proof s (boxes) |",
+        "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         verdict = r["verdict"] + (f" ({r['level']})" if r.get("level") else "")
         proof = f"{r.get('proof_seconds', float('nan')):.1f} ({r.get('proof_boxes', 'n/a')})" if "proof_seconds" in r else "not run"
         lines.append(
-            f"| {r['system']} | {r['method']} | {r['sampling']} | {'yes' if r['loop_certified'] else 'no'} | {r['rounds']} | "
+            f"| {r['system']} | {r['method']} | {r['sampling']} | {'yes' if r['loop_certified'] else 'no'} | {r['rounds']} | {r.get('held') or '-'} | "
             f"{r['loop_seconds']:.1f} | {100 * r['coverage']:.2f}% | {100 * r['leak']:.3f}% | {verdict} | {r['certify_seconds']:.1f} | "
             f"{r['grid_seconds']:.1f} ({r['grid_points_per_second']:.3g}) | {r.get('nlp_seconds', float('nan')):.1f} | {proof} |"
         )
+    lines += ["", *claims(rows)]
     return "\n".join(lines) + "\n"
+
+
+def claims(rows: list[dict]) -> list[str]:
+    """Return the source's two claims checked against the rows, one bullet per system that has the runs."""
+    def find(system, method, sampling):
+        return next((r for r in rows if (r["system"], r["method"], r["sampling"]) == (system, method, sampling)), None)
+
+    def state(r):
+        return f"{'certified' if r['loop_certified'] else 'not certified'}, {100 * r['coverage']:.2f}% in {r['loop_seconds']:.0f} s"
+
+    out = ["## The source's claims, measured here", ""]
+    for system in dict.fromkeys(r["system"] for r in rows):
+        p, lin = find(system, "pareto", "inside"), find(system, "linear", "inside")
+        if p and lin:
+            holds = p["loop_certified"] and (not lin["loop_certified"] or p["coverage"] > lin["coverage"])
+            out.append(f"- {system}, Pareto certifies a larger set than the linear combination: **{'holds' if holds else 'does not hold'}** "
+                       f"(pareto {state(p)}, {p['rounds']} rounds; linear {state(lin)}, {lin['rounds']} rounds).")
+        for method in ("pareto", "linear"):
+            i, b = find(system, method, "inside"), find(system, method, "boundary")
+            if i and b:
+                holds = i["loop_certified"] and i["loop_seconds"] < b["loop_seconds"] and (not b["loop_certified"] or i["coverage"] >= b["coverage"])
+                out.append(f"- {system}, {method}: inside sampling is faster than boundary sampling at no loss of quality: "
+                           f"**{'holds' if holds else 'does not hold'}** (inside {state(i)}; boundary {state(b)}; "
+                           f"{b['loop_seconds'] / i['loop_seconds']:.1f}x the time).")
+    return out
 
 
 def main(argv=None) -> int:
     p = benchmark_parser(__doc__, str(ROOT / "benchmarks" / "results"))
     p.add_argument("--rounds", type=int, default=6)
     p.add_argument("--volume-domain", choices=["S", "C"], default="S", help="where L_vol is sampled")
+    p.add_argument("--from-json", default=None, help="rewrite the Markdown from an earlier run's JSON instead of running")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
+    if args.from_json:
+        saved = json.loads(Path(args.from_json).read_text())
+        write_results(args.out, "loop", saved["machine"], saved["rows"], markdown(saved["rows"], saved["machine"]))
+        return 0
     info = machine()
     rows = run(args.systems, args.methods, args.samplings, args.rounds, args.volume_domain)
     write_results(args.out, "loop", info, rows, markdown(rows, info))
