@@ -41,8 +41,10 @@ def example():
 
 
 def base_certificate() -> dict:
-    """The committed certificate of the example (an older one: no loop entry)."""
-    return json.loads((EXAMPLE / "certificate.json").read_text(encoding="utf-8"))
+    """The committed certificate of the example without its loop entry (each test adds the one it needs)."""
+    cert = json.loads((EXAMPLE / "certificate.json").read_text(encoding="utf-8"))
+    cert["model"].get("training", {}).pop("loop", None)
+    return cert
 
 
 def with_loop(loop) -> dict:
@@ -103,7 +105,9 @@ def test_appendix_table_and_sentence_equal_the_model_file(example):
     best = raw["best"]["round"]
     held = [cells for cells in rows if cells[7] == "yes (in file)"]
     assert [int(c[0]) for c in held] == [best]
-    assert f"holds the network certified in round {best}:" in md
+    kind = next(r.get("kind", "round") for r in raw["rounds"] if r["round"] == best)
+    named = f"round {best}" if kind == "round" else f"round {best} ({kind})"
+    assert f"holds the network certified in {named}:" in md
     assert f"coverage {100 * raw['best']['coverage']:.4g} % of the kernel" in md
     # The same section in LaTeX, with its figure, placed after the training figure.
     assert "\\subsection*{Learn--verify loop}" in tex and "figures/loop.pdf" in tex
@@ -115,10 +119,15 @@ def test_appendix_table_and_sentence_equal_the_model_file(example):
 
 def test_loop_figure_draws_the_rounds(example, tmp_path, monkeypatch):
     raw = copy.deepcopy(example.payload["loop"])
-    # A scale check after the certified round, as the loop records it; the file's best names it.
-    scaled = {**raw["rounds"][-1], "kind": "scale 0.995", "area_C": raw["best"]["area_C"] + 0.5, "coverage": 0.975}
+    # The train/fine-tune rounds up to the first certificate, then one scale check as the loop records it,
+    # numbered on; the file's best names it.
+    rounds = [r for r in raw["rounds"] if r.get("kind", "round") == "round"]
+    cut = next(i for i, r in enumerate(rounds) if r["certified"])
+    raw["rounds"] = rounds[: cut + 1]
+    scaled = {**raw["rounds"][-1], "kind": "scale 0.995", "round": raw["rounds"][-1]["round"] + 1,
+              "area_C": raw["rounds"][-1]["area_C"] + 0.5, "coverage": 0.975}
     raw["rounds"].append(scaled)
-    raw["best"] = {**raw["best"], "area_C": scaled["area_C"], "coverage": scaled["coverage"]}
+    raw["best"] = {**raw["best"], "round": scaled["round"], "area_C": scaled["area_C"], "coverage": scaled["coverage"]}
     cert = with_loop(raw)
     drawn = {}
     original = figures._save
