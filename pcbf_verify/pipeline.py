@@ -95,7 +95,10 @@ class LoopResult:
         cov = f", coverage {100 * best.coverage:.1f}% of the kernel" if best is not None and best.coverage is not None else ""
         area = f", area of C {best.area_C:.3f}" if best is not None else ""
         state = "certified (sound)" if self.certified else "not certified"
-        return f"pcbf-train: {self.system.name}: {state} after {len(self.rounds)} rounds in {self.seconds:.1f} s{area}{cov} -> {self.output}"
+        checks = sum(r.kind != "round" for r in self.rounds)
+        rounds = len(self.rounds) - checks
+        done = f"{rounds} round{'s' * (rounds != 1)}" + (f" and {checks} scale check{'s' * (checks != 1)}" if checks else "")
+        return f"pcbf-train: {self.system.name}: {state} after {done} in {self.seconds:.1f} s{area}{cov} -> {self.output}"
 
 
 def neighbourhood(points: np.ndarray, system: ControlAffineSystem, count: int, radius: float, rng) -> np.ndarray:

@@ -182,6 +182,7 @@ def test_growth_by_scaling_keeps_the_first_scale_that_certifies(tmp_path, monkey
         assert torch.equal(got, want)
     assert saved.payload["loop"]["best"]["round"] == 2
     assert [r["kind"] for r in saved.payload["loop"]["rounds"]] == ["round", "scale 0.9", "scale 0.95"]
+    assert "after 1 round and 2 scale checks" in result.summary_line()
 
 
 def test_growth_by_scaling_never_replaces_the_certificate_with_a_refuted_try(tmp_path, monkeypatch):
