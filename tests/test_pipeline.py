@@ -199,3 +199,35 @@ def test_growth_by_scaling_never_replaces_the_certificate_with_a_refuted_try(tmp
     assert saved.payload["loop"]["best"]["round"] == 0
     with pytest.raises(ValueError):
         LoopConfig(grow_scales=(1.0,))
+
+
+def test_a_run_interrupted_during_the_scale_checks_resumes_and_keeps_the_certificate(tmp_path, monkeypatch):
+    """Round 0 certifies, the first scale check is interrupted; the resumed run re-checks and grows from the certified network."""
+    system = get_system("double_integrator")
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    loop = dict(rounds=2, fast_grid=10, starts=1, grow_scales=(0.98, 0.99))
+    seen = []
+    first = _fake_checks(iter([(True, 50.0)]), seen)
+    calls = iter([first])
+
+    def interrupted(barrier, loop_, seed):
+        step = next(calls, None)
+        if step is None:
+            raise KeyboardInterrupt  # the user stops the run during the first scale check
+        return step(barrier, loop_, seed)
+
+    monkeypatch.setattr(pipeline, "_round_checks", interrupted)
+    with pytest.raises(KeyboardInterrupt):
+        run_loop(system, TrainConfig(**cfg), LoopConfig(**loop), tmp_path / "m.pt", verbose=False)
+    saved = load_model(tmp_path / "m.pt")
+    assert [r["kind"] for r in saved.payload["loop"]["rounds"]] == ["round"] and saved.payload["loop"]["best"]["round"] == 0
+    certified = seen[0]
+    seen.clear()
+    monkeypatch.setattr(pipeline, "_round_checks", _fake_checks(iter([(True, 50.0), (False, 53.0), (True, 52.0)]), seen))
+    resumed = run_loop(system, TrainConfig(**cfg), LoopConfig(**loop), tmp_path / "m.pt", resume=True, verbose=False)
+    assert [(r.round, r.kind) for r in resumed.rounds] == [(0, "round"), (1, "round"), (2, "scale 0.98"), (3, "scale 0.99")]
+    for got, want in zip(seen[0], certified):  # round 1 checks the certified network, unchanged
+        assert torch.equal(got, want)
+    held = load_model(tmp_path / "m.pt")
+    assert held.payload["loop"]["best"]["round"] == 3
+    assert torch.allclose(_weights(held.barrier)[-2], 0.99 * certified[-2])
