@@ -85,21 +85,8 @@ def test_loop_is_deterministic_and_resumes(tmp_path):
 def test_best_certified_model_is_never_replaced_by_a_worse_one(tmp_path, monkeypatch):
     """Round 0 certifies a large set, round 1 a smaller one, round 2 fails: the file keeps round 0."""
     system = get_system("double_integrator")
-    outcomes = iter([(True, 50.0), (True, 40.0), (False, 55.0)])
     snapshots = []
-
-    def fake_checks(barrier, loop, seed):
-        ok, area = next(outcomes)
-        snapshots.append(_weights(barrier))
-        grid = CheckResult("grid", "passed" if ok else "failed", "", 0.0, {"area_C": area, "coverage": area / 59.63, "min_margin": 0.1, "points_in_C": 1000})
-        if ok:
-            proof = CheckResult("proof", "passed", "", 0.0, {"undecided_boxes": 0})
-            edge = CheckResult("edge", "passed", "", 0.0)
-            return grid, grid, proof, edge, []
-        cx = Counterexample([4.0, 3.0], 0.1, -0.5, "grid", True)
-        return grid, grid, None, None, [cx]
-
-    monkeypatch.setattr(pipeline, "_round_checks", fake_checks)
+    monkeypatch.setattr(pipeline, "_round_checks", _fake_checks(iter([(True, 50.0), (True, 40.0), (False, 55.0)]), snapshots))
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
     result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, finetune_iterations=5, expand_iterations=5),
                       tmp_path / "m.pt", verbose=False)
@@ -154,7 +141,7 @@ def _fake_checks(outcomes, seen):
 
     def fake(barrier, loop, seed):
         ok, area = next(outcomes)
-        seen.append([t.detach().clone() for t in barrier.mlp.state_dict().values()])
+        seen.append(_weights(barrier))
         grid = CheckResult("grid", "passed" if ok else "failed", "", 0.0,
                            {"area_C": area, "coverage": area / 59.63, "min_margin": 0.1, "points_in_C": 1000})
         if ok:
