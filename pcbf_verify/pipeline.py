@@ -209,13 +209,7 @@ def run_loop(
         barrier = trainer.barrier
         record, certified, found, proof = _checked_round(barrier, loop, config.seed + index, index, train_margin)
         checked_state = {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()}
-        if certified and (best is None or record.area_C > best["area_C"]):
-            best = {
-                "state_dict": {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()},
-                "area_C": record.area_C,
-                "coverage": record.coverage,
-                "round": index,
-            }
+        best = _kept_best(best, record, checked_state)
         if certified and loop.expand_iterations > 0:
             _expand(trainer, loop, verbose, index)
         elif not certified:
@@ -244,6 +238,13 @@ def run_loop(
     if best is not None or records:
         result_barrier = load_model(output, system=system).barrier if output.exists() else trainer.barrier
     return LoopResult(system, result_barrier, best is not None, records, time.perf_counter() - start, output)
+
+
+def _kept_best(best: dict | None, record: RoundRecord, state: dict) -> dict | None:
+    """Return the best certified network after ``record``: its own entry if it certified a larger set, else ``best``."""
+    if record.certified and (best is None or record.area_C > best["area_C"]):
+        return {"state_dict": state, "area_C": record.area_C, "coverage": record.coverage, "round": record.round}
+    return best
 
 
 def _checked_round(barrier, loop: LoopConfig, seed: int, index: int, train_margin: float, kind: str = "round"):
@@ -318,8 +319,9 @@ def _grow_by_scaling(trainer, loop: LoopConfig, config: TrainConfig, records: li
         records.append(record)
         _say_round(verbose, record)
         state = {k: v.detach().clone() for k, v in candidate.mlp.state_dict().items()}
-        if certified and (best is None or record.area_C > best["area_C"]):
-            best = {"state_dict": state, "area_C": record.area_C, "coverage": record.coverage, "round": index}
+        kept = _kept_best(best, record, state)
+        if kept is not best:
+            best = kept
             trainer.barrier.mlp.load_state_dict(state)
         _save(output, trainer, config, records, best, train_margin, loop, time.perf_counter() - start, state)
         if certified:
