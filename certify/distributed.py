@@ -24,16 +24,10 @@ import time
 
 import numpy as np
 
-from certify.prove import (
-    MAX_PROOF_DIM,
-    boxes_volume,
-    branch_and_bound,
-    decide_condition,
-    has_second_order,
-    proof_box,
-    stack_boxes,
-)
+from certify.interval import has_second_order
+from certify.prove import MAX_PROOF_DIM, decide_condition, proof_box
 from certify.results import CheckResult
+from certify.search import Budget, Region, boxes_volume, branch_and_bound, stack_boxes
 from pcbf_verify.checkpoint import load_model
 
 TASK_TARGET = 32  # subtrees per proof (about; rounded to a grid)
@@ -64,8 +58,7 @@ def prove_subtree(barrier, lo: np.ndarray, hi: np.ndarray, margin: float = 0.0, 
     X_lo, X_hi = proof_box(barrier.system)
     search = branch_and_bound(
         decide_condition(barrier, float(margin), float(level), mean_value, linear, split, X_hi - X_lo),
-        np.asarray(lo, dtype=float), np.asarray(hi, dtype=float), free, int(max_boxes), float(max_seconds),
-        batch, None, None, "proof", initial_target=initial_target)
+        Region.of(lo, hi, free, initial_target=initial_target), Budget(int(max_boxes), float(max_seconds), batch))
     n = barrier.system.n
     bounds = np.concatenate(search.bounds) if search.bounds else np.zeros(0)
     return {

@@ -41,8 +41,8 @@ from certify.edge import decide_edge
 from certify.export import Barrier, barrier_expressions, barrier_parameters, shared_solver
 from certify.grid import sampling_box, spread_worst
 from certify.interval import has_second_order
-from certify.prove import boxes_volume, branch_and_bound, stack_boxes
 from certify.results import CheckResult
+from certify.search import Budget, Region, boxes_volume, branch_and_bound, stack_boxes
 from pcbf_verify.graph import UnsupportedOperation
 
 DEFAULT_MIN_VOLUME = 0.0
@@ -194,9 +194,9 @@ def prove_empty(barrier: Barrier, max_boxes: int = 200_000, max_seconds: float =
     try:
         # prove_edge's decision on all of X: ub(h_theta) < 0 decides a box; a centre in C is re-checked in float64.
         decide = decide_edge(barrier, 0.0, has_second_order(barrier))
-        search = branch_and_bound(decide, np.asarray(system.lo, dtype=float), np.asarray(system.hi, dtype=float),
-                                   free, int(max_boxes), float(max_seconds), int(batch), None, None, "emptiness",
-                                   initial_target=target)
+        region = Region.of(system.lo, system.hi, free, initial_target=target)
+        search = branch_and_bound(decide, region, Budget(int(max_boxes), float(max_seconds), int(batch)),
+                                  None, "emptiness")
     except (UnsupportedOperation, ValueError, FloatingPointError) as exc:
         out.update(status="error", note=" ".join(str(exc).split())[:300], seconds=time.perf_counter() - t0)
         return out
