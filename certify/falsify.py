@@ -120,8 +120,12 @@ def falsify(
     seed_points: np.ndarray | None = None,
     seed: int = 0,
     max_iter: int = 200,
+    seed_share: float = 0.5,
 ) -> CheckResult:
-    """Multi-start IPOPT search for min c over C; counterexamples are re-checked with the barrier's own evaluation."""
+    """Multi-start IPOPT search for min c over C; counterexamples are re-checked with the barrier's own evaluation.
+
+    ``seed_share`` of the starts come from ``seed_points`` (as far as there are), the rest are random points of C.
+    """
     t0 = time.perf_counter()
     system = barrier.system
     starts = int(starts)
@@ -136,7 +140,7 @@ def falsify(
     p = barrier_parameters(barrier)
     seeds = np.zeros((0, system.n)) if seed_points is None else np.atleast_2d(np.asarray(seed_points, dtype=float))
     seeds = seeds[np.all(np.isfinite(seeds), axis=1)] if len(seeds) else seeds
-    n_seed = min(len(seeds), starts // 2 if starts > 1 else starts)
+    n_seed = min(len(seeds), int(starts * float(seed_share)) if starts > 1 else starts)
     random_pts = sample_c(barrier, rng, starts - n_seed)
     if len(random_pts) < starts - n_seed:  # C is empty or tiny: fill with points of X
         random_pts = np.vstack([random_pts, system.sample_box(rng, starts - n_seed - len(random_pts))])
