@@ -102,7 +102,7 @@ def test_float32_weights_are_widened_exactly(tmp_path, payload, barrier):
 
 
 def test_margin_minus_zero_is_read_as_zero():
-    from certify.run import claim_text
+    from certify.certification import claim_text
     from pcbf_verify.app.certify_cmd import certify_options, certify_parser
 
     options = certify_options(certify_parser().parse_args(["model.pt", "--margin", "-0"]))
