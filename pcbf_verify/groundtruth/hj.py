@@ -351,7 +351,10 @@ def hj_ground_truth(
 
 
 def _solve(system, st: HJSettings, l_open: np.ndarray, lo, hi, res, periodic, show: bool):
-    """Step V backward in chunks of check_interval until it changes less than tolerance; (V, t, changes, converged)."""
+    """Step V backward in chunks of check_interval until it changes less than tolerance; (V, t, changes, converged).
+
+    (Its parameters are the settings and the grid (lo, hi, res, periodic) the caller has built and checked, as they are.)
+    """
     _, jnp, hj = import_hj()
     grid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
         hj.sets.Box(jnp.asarray(lo), jnp.asarray(hi)),
