@@ -145,7 +145,7 @@ def _connect(distributed, spec: ClusterSpec):
         return distributed.Client(spec.cluster), None, f"cluster {type(spec.cluster).__name__}"
     if spec.scheduler is None:
         cluster = distributed.LocalCluster(n_workers=int(spec.workers), threads_per_worker=1, processes=True,
-                                           dashboard_address=None, silence_logs=logging.ERROR)
+                                           dashboard_address=":0", silence_logs=logging.ERROR)
         return distributed.Client(cluster), cluster, f"local cluster of {spec.workers} worker processes"
     address = check_address(spec.scheduler)
     try:

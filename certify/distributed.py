@@ -1,37 +1,48 @@
-"""The sound proof as coarse Dask tasks: fixed subtrees of the branch-and-bound, the same counts on any cluster.
+"""The sound proof as coarse Dask tasks (fixed subtrees of the branch-and-bound), and the checks of a cluster run.
 
 The proof box is cut into a fixed grid of sub-boxes (``subtree_boxes``: the number depends on
 the dimension only, never on the workers); each sub-box is one task that runs the prover's
-branch-and-bound (``certify.prove.decide_condition``) to the end or to its box budget.  A task
-receives the model file's bytes, not live objects (CasADi functions do not pickle well), and a
-worker loads each model once.  The verdict and every count are sums over the tasks, so they
-do not depend on the number of workers; a task cut short by its time budget leaves undecided
-boxes, and the verdict is then inconclusive, never passed.
+branch-and-bound (``certify.prove.decide_condition``) to the end or to its share of the box
+budget.  The tasks run through ``certify.cluster.run_tasks`` (in-process without a session), and
+the verdict and every count are sums over the tasks in task order, so they do not depend on the
+number of workers.  The time budget is one deadline for all tasks (``--proof-seconds`` keeps its
+meaning of wall time): a task cut short by it leaves undecided boxes, and the verdict is then
+inconclusive, never passed; only a proof that hits the time budget can differ between clusters.
 
-Clusters: a local one by default (``workers`` processes, one thread each), an existing
-scheduler by address (``scheduler="tcp://host:8786"``), or any ``distributed`` cluster object
-(for example ``dask_jobqueue.SLURMCluster(cores=1, memory="4GB")`` after ``cluster.scale(8)``).
-Dask is an optional extra (``pip install .[dask]``), imported only when a proof runs here.
+``cluster_checks(session, nlp_starts)`` is the ``certify.run.Checks`` of a run on a cluster: the
+grid in chunks, the proof in subtrees, the statistical check's samples and its IPOPT starts as
+tasks (the NLP from the grid's seeds, the edge proof and the emptiness check stay in-process:
+they are short).
 """
 
 from __future__ import annotations
 
-import hashlib
+import functools
 import math
-import os
-import tempfile
 import time
+from collections.abc import Callable
 
 import numpy as np
 
+from certify.cluster import Session, run_tasks
+from certify.grid import grid_check
 from certify.interval import has_second_order
-from certify.prove import MAX_PROOF_DIM, decide_condition, proof_box
+from certify.prove import (
+    MAX_PROOF_DIM,
+    SPLIT_RULES,
+    ProofSettings,
+    check_args,
+    decide_condition,
+    proof_box,
+    skipped_result,
+)
 from certify.results import CheckResult
+from certify.run import Checks
 from certify.search import Budget, Region, boxes_volume, branch_and_bound, stack_boxes
-from pcbf_verify.checkpoint import load_model
+from certify.statistical import StatisticalConfig, statistical_check
+from pcbf_verify.errors import InputError
 
 TASK_TARGET = 32  # subtrees per proof (about; rounded to a grid)
-_MODELS: dict[str, object] = {}  # per worker process: model sha256 -> barrier
 
 
 def subtree_boxes(lo: np.ndarray, hi: np.ndarray, target: int = TASK_TARGET) -> tuple[np.ndarray, np.ndarray]:
@@ -45,21 +56,29 @@ def subtree_boxes(lo: np.ndarray, hi: np.ndarray, target: int = TASK_TARGET) -> 
     blo = np.stack([edges[i][idx[:, i]] for i in range(n)], axis=1)
     bhi = np.stack([edges[i][idx[:, i] + 1] for i in range(n)], axis=1)
     return blo, bhi
-def prove_subtree(barrier, lo: np.ndarray, hi: np.ndarray, margin: float = 0.0, level: float = 0.0,
-                  max_boxes: int = 2_000_000, max_seconds: float = 60.0, batch: int = 4096, linear: bool = True,
-                  split: str = "gap", initial_target: int = 64) -> dict:
-    """Branch-and-bound of ``prove`` on one sub-box [lo, hi] of the proof box: counts, undecided boxes, violations.
 
-    Deterministic for a given sub-box and box budget, so a proof cut into fixed subtrees gives the
-    same counts whichever worker runs which subtree (certify/distributed.py).
+
+def prove_subtree(barrier, item: dict) -> dict:
+    """Branch-and-bound of ``prove`` on one sub-box of the proof box (a task): counts, undecided boxes, violations.
+
+    ``item``: lo, hi, margin, level, settings (ProofSettings: the box budget is this task's share)
+    and deadline (time.time() at which the whole proof stops).  Deterministic for a given sub-box
+    and box budget when the deadline is not reached.
     """
-    mean_value = has_second_order(barrier)
-    free = np.ones(barrier.system.n, dtype=bool)
-    X_lo, X_hi = proof_box(barrier.system)
-    search = branch_and_bound(
-        decide_condition(barrier, float(margin), float(level), mean_value, linear, split, X_hi - X_lo),
-        Region.of(lo, hi, free, initial_target=initial_target), Budget(int(max_boxes), float(max_seconds), batch))
+    settings: ProofSettings = item["settings"]
+    lo, hi = np.asarray(item["lo"], dtype=float), np.asarray(item["hi"], dtype=float)
     n = barrier.system.n
+    seconds = item["deadline"] - time.time()
+    if seconds <= 0:  # the proof's time is spent before this subtree started: all of it stays undecided
+        return {"boxes_evaluated": 0, "max_depth": 0, "proved_boxes": 0, "outside_boxes": 0,
+                "undecided": np.concatenate([lo, hi])[None, :], "c_lower_bound": None, "counterexamples": [],
+                "stopped_by": "time", "seconds": 0.0}
+    X_lo, X_hi = proof_box(barrier.system)
+    mean_value = settings.mean_value and has_second_order(barrier)
+    decide = decide_condition(barrier, float(item["margin"]), float(item["level"]), mean_value, settings.linear,
+                              settings.split, X_hi - X_lo)
+    search = branch_and_bound(decide, Region.of(lo, hi, initial_target=64),
+                              Budget(int(settings.max_boxes), float(seconds), int(settings.batch)))
     bounds = np.concatenate(search.bounds) if search.bounds else np.zeros(0)
     return {
         "boxes_evaluated": int(search.evaluated),
@@ -74,55 +93,29 @@ def prove_subtree(barrier, lo: np.ndarray, hi: np.ndarray, margin: float = 0.0, 
     }
 
 
-def _barrier_from_bytes(data: bytes):
-    """The model's barrier, loaded once per worker process (keyed by the file's sha256)."""
-    key = hashlib.sha256(data).hexdigest()
-    if key not in _MODELS:
-        folder = tempfile.mkdtemp(prefix="pcbf-model-")
-        path = os.path.join(folder, "model.pt")
-        with open(path, "wb") as handle:
-            handle.write(data)
-        _MODELS[key] = load_model(path).barrier
-    return _MODELS[key]
+def prove_distributed(barrier, margin: float = 0.0, level: float = 0.0, settings: ProofSettings | None = None,
+                      session: Session | None = None, tasks: int = TASK_TARGET, **overrides) -> CheckResult:
+    """The proof check of ``certify.prove.prove`` as fixed subtrees (Dask tasks with a session, else in-process).
 
-
-def _task(data: bytes, lo, hi, options: dict) -> dict:
-    return prove_subtree(_barrier_from_bytes(data), lo, hi, **options)
-
-
-def _client(workers: int, scheduler):
-    from dask.distributed import Client, LocalCluster  # noqa: PLC0415  (optional extra, imported on use)
-
-    if scheduler is None:
-        cluster = LocalCluster(n_workers=int(workers), threads_per_worker=1, processes=True, dashboard_address=None)
-        return Client(cluster), cluster
-    return Client(scheduler), None
-
-
-def prove_distributed(model_path, margin: float = 0.0, level: float = 0.0, workers: int = 2, scheduler=None,
-                      max_boxes_per_task: int = 2_000_000, max_seconds: float = 600.0, linear: bool = True,
-                      split: str = "gap", tasks: int = TASK_TARGET) -> CheckResult:
-    """The proof check of ``certify.prove.prove`` for the model file, run as subtrees on a Dask cluster."""
-    with open(model_path, "rb") as handle:
-        data = handle.read()
-    barrier = _barrier_from_bytes(data)
+    ``settings`` (or keyword ``overrides`` of its fields) as for ``prove``: ``max_boxes`` is shared
+    evenly among the subtrees, ``max_seconds`` is one deadline for all of them.
+    """
+    overrides.pop("progress", None)  # the subtrees report no progress
+    settings = ProofSettings.with_overrides(settings, overrides)
+    check_args(barrier, settings.budget(), margin=margin, level=level)
+    if settings.split not in SPLIT_RULES:
+        raise InputError(f"split must be one of {SPLIT_RULES}, got {settings.split!r}")
     system = barrier.system
     if system.n > MAX_PROOF_DIM:
-        return CheckResult("proof", "skipped", f"the state has {system.n} dimensions (proof up to {MAX_PROOF_DIM})", 0.0)
+        return skipped_result("proof", barrier, "proof")
     lo, hi = proof_box(system)
     blo, bhi = subtree_boxes(lo, hi, tasks)
-    options = {"margin": float(margin), "level": float(level), "max_boxes": int(max_boxes_per_task),
-               "max_seconds": float(max_seconds), "linear": bool(linear), "split": split}
+    share = ProofSettings.with_overrides(settings, {"max_boxes": max(1, -(-int(settings.max_boxes) // len(blo)))})
     start = time.perf_counter()
-    client, cluster = _client(workers, scheduler)
-    try:
-        shared = client.scatter(data, broadcast=True)
-        futures = [client.submit(_task, shared, blo[i], bhi[i], options, pure=False) for i in range(len(blo))]
-        parts = client.gather(futures)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
+    deadline = time.time() + float(settings.max_seconds)
+    items = [{"lo": blo[i], "hi": bhi[i], "margin": float(margin), "level": float(level), "settings": share,
+              "deadline": deadline} for i in range(len(blo))]
+    parts = run_tasks(session, prove_subtree, barrier, items)
     return _combine(parts, system, lo, hi, time.perf_counter() - start, float(margin), len(blo))
 
 
@@ -144,6 +137,7 @@ def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, t
         "state_volume": float(np.prod(hi - lo)),
         "max_depth": max(p["max_depth"] for p in parts),
         "c_lower_bound": min(lows) if lows else None,
+        "stopped_by_time": sum(p["stopped_by"] == "time" for p in parts),
         "task_seconds": [round(p["seconds"], 3) for p in parts],
     }
     if cex:
@@ -154,3 +148,17 @@ def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, t
         status = "passed"
         summary = f"proved on C in {tasks} subtrees: c >= {figures['c_lower_bound']:.4g}, {figures['boxes_evaluated']} boxes"
     return CheckResult("proof", status, summary, seconds, figures, cex, {"undecided": undecided})
+
+
+def cluster_checks(session: Session | None, nlp_starts: int = 0, layer: bool = True) -> Checks:
+    """The Checks of a run on ``session``'s cluster; ``nlp_starts`` IPOPT starts from the worst statistical samples.
+
+    Without a session the same tasks run in-process (the statistical check's NLP starts included).
+    """
+    config = StatisticalConfig(nlp_starts=int(nlp_starts), layer=bool(layer), session=session)
+    statistical: Callable[..., CheckResult] = functools.partial(statistical_check, config=config)
+    if session is None:
+        return Checks(statistical=statistical)
+    return Checks(grid=functools.partial(grid_check, session=session),
+                  prove=functools.partial(prove_distributed, session=session),
+                  statistical=statistical)

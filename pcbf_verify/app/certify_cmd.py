@@ -20,10 +20,13 @@ from typing import Any
 from certify import run as certify_run  # a module reference: tests stand in for certify_barrier
 from certify.certificate import dumps_certificate
 from certify.ci_summary import append_summary, check_summary_path
+from certify.cluster import open_session
+from certify.distributed import cluster_checks
 from certify.loop_record import loop_summary
 from certify.report import check_out_dir, report_certificate, write_report
 from certify.run import Certification, CertifyOptions
 from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for
+from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
 from pcbf_verify.app.common import (
     ArgumentParser,
     add_kernel_arguments,
@@ -103,6 +106,7 @@ def certify_parser() -> ArgumentParser:
                    help="simulate the certified barrier under the CBF-QP, the predictive filter and unfiltered "
                    "inputs and add the closed-loop section (default: on for certified 2-D models)")
     add_kernel_arguments(p)
+    add_cluster_arguments(p, "the grid chunks, the proof subtrees, the statistical samples and its IPOPT starts")
     p.add_argument("--json", action="store_true", help="print the certificate JSON on stdout (and nothing else)")
     p.add_argument("--quiet", action="store_true", help="no progress bars and no summary line")
     p.add_argument("--summary", metavar="FILE", default=None,
@@ -259,9 +263,13 @@ def _certify(argv: list[str] | None) -> int:
     options = certify_options(args)
     options.kernel = kernel_from_args(args, loaded.system, "pcbf-certify", quiet=args.quiet)
 
+    spec = cluster_spec(args)  # a malformed address or --workers 0 fails here, before the long run
     progress = Progress(show_progress(args.quiet))
     try:
-        certification = certify_run.certify_barrier(loaded.barrier, options, model_info=info, progress=progress)
+        with open_session(spec) as session:  # an unreachable scheduler is one line and exit 2
+            checks = cluster_checks(session, nlp_starts=options.starts)
+            certification = certify_run.certify_barrier(loaded.barrier, options, model_info=info, progress=progress,
+                                                        checks_used=checks)
     finally:
         progress.close()
     attach_closed_loop(certification, args.closed_loop, quiet=args.quiet, seed=options.seed)

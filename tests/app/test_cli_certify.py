@@ -205,7 +205,7 @@ def test_the_command_exits_with_the_certifications_code_and_passes_every_flag(ve
 
     seen = {}
 
-    def fake_certify(barrier, options, model_info=None, progress=None):
+    def fake_certify(barrier, options, model_info=None, progress=None, checks_used=None):
         seen.update(options=options, model_info=model_info)
         return HandCertification(barrier, verdict, grid_n=10)
 

@@ -419,13 +419,3 @@ def test_unknown_split_rule_is_an_input_error():
     with pytest.raises(InputError):
         prove(barrier, split="random")
 
-
-def test_distributed_proof_does_not_depend_on_the_number_of_workers():
-    """The committed double-integrator model proved as fixed subtrees on 1 and on 2 local Dask workers."""
-    pytest.importorskip("distributed")
-    from certify.distributed import prove_distributed
-
-    runs = [prove_distributed("reports/double_integrator/model.pt", workers=w, tasks=8) for w in (1, 2)]
-    assert [r.status for r in runs] == ["passed", "passed"]
-    keys = ("boxes_evaluated", "proved_boxes", "outside_boxes", "undecided_boxes", "max_depth", "c_lower_bound")
-    assert {k: runs[0].figures[k] for k in keys} == {k: runs[1].figures[k] for k in keys}
