@@ -26,10 +26,7 @@ from typing import Callable
 import numpy as np
 import torch
 
-from certify.edge import prove_edge
-from certify.falsify import falsify
-from certify.grid import grid_check
-from certify.prove import prove
+from certify.run import Checks
 from learner.train import TrainConfig, Trainer
 from pcbf_verify.app.progress import make_progress
 from pcbf_verify.checkpoint import load_model, save_model
@@ -121,21 +118,24 @@ def _box_centres(boxes: np.ndarray) -> np.ndarray:
     return (boxes[:, 0] + boxes[:, 1]) / 2 if boxes.ndim == 3 else boxes
 
 
-def round_checks(barrier, loop: LoopConfig, seed: int, kernel=None):
+def round_checks(barrier, loop: LoopConfig, seed: int, kernel=None, run: Checks | None = None):
     """Grid and NLP; then, if they find nothing, the proof and the edge check.
 
-    ``kernel`` (a pcbf_verify.groundtruth.KernelChoice, None: the system's closed form) gives coverage and leak.
+    ``kernel`` (a pcbf_verify.groundtruth.KernelChoice, None: the system's closed form) gives coverage and leak;
+    ``run`` the check functions (default the real ones; ``certify.distributed.cluster_checks`` for a Dask cluster).
     """
-    grid = grid_check(barrier, margin=loop.margin, resolution=loop.fast_grid, seed=seed,
-                      **(kernel.grid_arguments() if kernel is not None else {}))
-    nlp = falsify(barrier, margin=loop.margin, starts=loop.starts, seed_points=grid.artifacts.get("seed_points"), seed=seed)
+    run = run or Checks()
+    grid = run.grid(barrier, margin=loop.margin, resolution=loop.fast_grid, seed=seed,
+                    **(kernel.grid_arguments() if kernel is not None else {}))
+    nlp = run.nlp(barrier, margin=loop.margin, starts=loop.starts, seed_points=grid.artifacts.get("seed_points"),
+                  seed=seed)
     found = [*grid.counterexamples, *nlp.counterexamples]
     proof = edge = None
     if not found:
-        proof = prove(barrier, margin=loop.margin, max_seconds=loop.proof_max_seconds, max_boxes=loop.proof_max_boxes)
+        proof = run.prove(barrier, margin=loop.margin, max_seconds=loop.proof_max_seconds, max_boxes=loop.proof_max_boxes)
         found = list(proof.counterexamples)
         if proof.status == "passed":
-            edge = prove_edge(barrier)
+            edge = run.prove_edge(barrier)
             found += list(edge.counterexamples)
     return grid, nlp, proof, edge, found
 
