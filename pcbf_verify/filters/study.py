@@ -77,26 +77,7 @@ def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int =
         notes.append(f"predictive: MPC, horizon 10, dt 0.05 s, terminal set C, CBF-QP fallback, on the first {k} "
                      "initial states.")
         solves["predictive"] = (int(pf.solves), int(pf.failures))
-    rows = []
-    for r in runs:
-        f = r.figures
-        filt, ref_name = r.name.split("/", 1)
-        rows.append({
-            "filter": filt, "reference": ref_name, "trajectories": f["trajectories"], "dt": f["dt"],
-            "t_final": float(r.t[-1]), "left_C": f["left_C"], "left_S": f["left_S"], "left_true_S": f["left_true_S"],
-            "min_h_theta": f["min_h_theta"], "min_h": f["min_h"], "mean_deviation": f["mean_deviation"],
-            "mean_step_ms": f["mean_step_ms"], "max_step_ms": f["max_step_ms"], "tolerance_C": f["tolerance_C"],
-            "tolerance_C_integration": f["tolerance_C_integration"], "tolerance_C_between": f["tolerance_C_between"],
-            "integration_error": f["integration_error_sum_max"], "steps_not_feasible": f["steps_not_feasible"],
-            # Only a filter with a constraint can be infeasible; for u_des passed through the count means nothing.
-            "steps_infeasible_in_C": None if filt == "unfiltered" else f["steps_infeasible_in_C"],
-            "min_h_theta_samples": f["min_h_theta_samples"],
-            "observe": f["observe"], "modes": f["modes"],
-        })
-        if filt == "cbf_qp":
-            rows[-1]["hold_factor"] = float(hold_factor)
-        if filt in solves:
-            rows[-1]["solves"], rows[-1]["fallbacks"] = solves[filt]
+    rows = [run_row(r, hold_factor, solves) for r in runs]
     qp_rows = [row for row in rows if row["filter"] == "cbf_qp"]
     entry = {
         "trajectories": int(count), "seed": int(seed), "t_final": float(t_final), "references": references,
@@ -104,6 +85,29 @@ def closed_loop_study(barrier, count: int = 8, t_final: float = 5.0, seed: int =
         "notes": notes, "seconds": time.perf_counter() - started,
     }
     return json_safe(entry), runs
+
+
+def run_row(run, hold_factor: float | None = None, solves: dict | None = None) -> dict:
+    """The certificate's row of one closed-loop run named ``filter/reference`` (schema: closed_loop.rows)."""
+    f = run.figures
+    filt, ref_name = run.name.split("/", 1)
+    row = {
+        "filter": filt, "reference": ref_name, "trajectories": f["trajectories"], "dt": f["dt"],
+        "t_final": float(run.t[-1]), "left_C": f["left_C"], "left_S": f["left_S"], "left_true_S": f["left_true_S"],
+        "min_h_theta": f["min_h_theta"], "min_h": f["min_h"], "mean_deviation": f["mean_deviation"],
+        "mean_step_ms": f["mean_step_ms"], "max_step_ms": f["max_step_ms"], "tolerance_C": f["tolerance_C"],
+        "tolerance_C_integration": f["tolerance_C_integration"], "tolerance_C_between": f["tolerance_C_between"],
+        "integration_error": f["integration_error_sum_max"], "steps_not_feasible": f["steps_not_feasible"],
+        # Only a filter with a constraint can be infeasible; for u_des passed through the count means nothing.
+        "steps_infeasible_in_C": None if filt == "unfiltered" else f["steps_infeasible_in_C"],
+        "min_h_theta_samples": f["min_h_theta_samples"],
+        "observe": f["observe"], "modes": f["modes"],
+    }
+    if filt == "cbf_qp" and hold_factor is not None:
+        row["hold_factor"] = float(hold_factor)
+    if solves and filt in solves:
+        row["solves"], row["fallbacks"] = solves[filt]
+    return row
 
 
 def closed_loop_plot(runs: list, barrier, max_trajectories: int = 8):
