@@ -100,7 +100,20 @@ def _proof_caption(cert: dict, name: str = "proof") -> list[Seg]:
     return segs
 
 
+def _flight_caption(loop: dict) -> list[Seg]:
+    outcome = (loop.get("flight") or {}).get("outcome") or {}
+    segs = [T("The obstacle flight: top view of the paths past the obstacle (grey; dashed: inflated by 0.25 m, the "
+              "edge of S) to the goal (star), and the distance to the obstacle over time; CBF-QP blue, unfiltered red.")]
+    qp, raw = outcome.get("cbf_qp") or {}, outcome.get("unfiltered") or {}
+    if isinstance(qp.get("collisions"), int) and isinstance(raw.get("collisions"), int):
+        segs.append(T(f" Of {loop.get('trajectories')} starts, {qp['collisions']} filtered and {raw['collisions']} "
+                      "unfiltered paths reach the obstacle (distance 0)."))
+    return segs
+
+
 def _closed_loop_caption(cert: dict) -> list[Seg]:
+    if (cert.get("closed_loop") or {}).get("flight"):
+        return _flight_caption(cert["closed_loop"])
     kernel = [T(", and the analytic viability kernel (purple, dashed)")] if cert["system"].get("kernel_description") else []
     segs = [T("Closed loop, one row per filter and desired input: trajectories over S (black) and C (green)"), *kernel,
             T("; the input against its limits (red, dashed); "), H_THETA,

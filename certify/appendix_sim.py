@@ -171,6 +171,27 @@ def _closed_loop_intro(doc: Doc, loop: dict, rows: list[dict]) -> None:
                "docs/filters.md)."))
 
 
+def _flight_paragraph(doc: Doc, loop: dict) -> None:
+    """The obstacle flight of the slides (pcbf_verify.filters.flight): where it starts and ends, what it hit."""
+    fl = loop["flight"]
+    region, goal, obstacle = fl.get("start_region") or {}, fl.get("goal"), fl.get("obstacle") or {}
+    doc.para(T("The obstacle flight of the source: the initial states hover (zero velocities, angles and rates) at "
+               f"positions uniform in the box {vector_text(region.get('lo', []))} to {vector_text(region.get('hi', []))} "
+               f"that lie in C; the desired input is the {fl.get('controller', 'nominal controller')} towards the goal "
+               f"{vector_text(goal or [])}, blind to the obstacle x in {vector_text(obstacle.get('x', []))}, "
+               f"y in {vector_text(obstacle.get('y', []))}."))
+    outcome = fl.get("outcome") or {}
+    for name, label in (("cbf_qp", "Under the CBF-QP"), ("unfiltered", "Unfiltered")):
+        o = outcome.get(name)
+        if not isinstance(o, dict):
+            continue
+        d = o.get("min_distance")
+        distance = f"{d:.3g} m" if isinstance(d, (int, float)) and math.isfinite(d) else "not recorded"
+        doc.para(T(f"{label}: {o.get('collisions')} of {loop.get('trajectories')} paths reach the obstacle "
+                   f"(smallest distance {distance}), {o.get('exits_from_C')} leave C, "
+                   f"{o.get('reached_goal')} end within {fl.get('goal_radius', 0.1):g} m of the goal."))
+
+
 def closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
     """The closed-loop study: per-filter table and figure; simulation evidence, not part of the claim."""
     loop = cert.get("closed_loop")
@@ -179,6 +200,8 @@ def closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
     doc.subsection("Closed loop under safety filters")
     rows = [r for r in loop.get("rows", []) if isinstance(r, dict)]
     _closed_loop_intro(doc, loop, rows)
+    if isinstance(loop.get("flight"), dict):
+        _flight_paragraph(doc, loop)
     _cbf_qp_paragraph(doc, loop, rows)
     columns = list(CLOSED_LOOP_COLUMNS)
     if any("solves" in r for r in rows):

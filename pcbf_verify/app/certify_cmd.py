@@ -39,6 +39,7 @@ from pcbf_verify.app.common import (
 from pcbf_verify.app.progress import Progress
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.errors import InputError
+from pcbf_verify.filters import flight
 from pcbf_verify.filters.study import closed_loop_plot, closed_loop_study
 from pcbf_verify.terminal import show_progress
 
@@ -296,11 +297,16 @@ def _certify(argv: list[str] | None) -> int:
 
 
 def attach_closed_loop(certification, wanted: bool | None, quiet: bool = False, seed: int = 0) -> bool:
-    """Run the closed-loop study into ``certification`` when wanted (default: certified and 2-D); return whether it ran."""
+    """Run the closed-loop study into ``certification`` when wanted; return whether it ran.
+
+    Default: for a certified 2-D model the study of pcbf_verify.filters.study, for the 12-state quadrotor the
+    slides' obstacle flight (pcbf_verify.filters.flight).
+    """
     if not isinstance(certification, Certification):  # only a real run carries (and serializes) the section
         return False
     system = certification.barrier.system
-    if wanted is False or (wanted is None and system.n != 2):
+    flies = flight.applies(system)
+    if wanted is False or (wanted is None and system.n != 2 and not flies):
         return False
     if certification.verdict != "certified":
         if wanted and not quiet:
@@ -308,9 +314,13 @@ def attach_closed_loop(certification, wanted: bool | None, quiet: bool = False, 
                   "simulation of an uncertified barrier would show nothing the certificate could stand on", file=sys.stderr)
         return False
     try:
-        certification.closed_loop, runs = closed_loop_study(certification.barrier, seed=seed)
+        if flies:
+            certification.closed_loop, runs = flight.flight_study(certification.barrier, seed=seed)
+            certification.closed_loop_plot = flight.flight_plot(runs, certification.closed_loop)
+        else:
+            certification.closed_loop, runs = closed_loop_study(certification.barrier, seed=seed)
+            certification.closed_loop_plot = closed_loop_plot(runs, certification.barrier)
         certification.closed_loop_runs = runs
-        certification.closed_loop_plot = closed_loop_plot(runs, certification.barrier)
     except InputError as exc:  # e.g. a certified but empty C: nothing to simulate, and the certificate still stands
         if not quiet:
             print(f"pcbf-certify: note: no closed-loop section: {one_line(str(exc))}", file=sys.stderr)

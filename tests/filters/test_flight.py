@@ -66,3 +66,21 @@ def test_the_flight_refuses_other_systems():
     assert not applies(system)
     with pytest.raises(FilterInputError, match="12-state quadrotor"):
         flight_study(AnalyticBarrier(system, system.h), count=2)
+
+
+def test_the_appendix_reports_the_flight_from_its_numbers(quadrotor):
+    """The closed-loop section of a certificate with a flight says what the flight's outcome says, counted."""
+    import json
+    from pathlib import Path
+
+    from certify.appendix import render_appendix
+
+    barrier = AnalyticBarrier(quadrotor, quadrotor.h)
+    entry, _ = flight_study(barrier, count=2, flight=Flight(t_final=2.0, dt=0.05), seed=2)
+    cert = json.loads((Path(__file__).parents[2] / "reports/double_integrator/certificate.json").read_text())
+    cert["closed_loop"] = entry
+    markdown, latex = render_appendix(cert, ["closed_loop"])
+    raw = entry["flight"]["outcome"]["unfiltered"]
+    assert f"Unfiltered: {raw['collisions']} of 2 paths reach the obstacle" in markdown
+    assert "The obstacle flight of the source" in markdown and "obstacle flight" in latex
+    assert f"{raw['collisions']} unfiltered paths reach the obstacle" in markdown  # the figure's caption
