@@ -12,6 +12,7 @@ from pcbf_verify.systems.double_integrator import double_integrator
 from pcbf_verify.systems.dubins_car import dubins_car
 from pcbf_verify.systems.inverted_pendulum import inverted_pendulum
 from pcbf_verify.systems.pendulum_lqr import pendulum_lqr
+from pcbf_verify.systems.planar_quadrotor import planar_quadrotor
 from pcbf_verify.systems.quadrotor import quadrotor
 
 CATALOG = {
@@ -20,6 +21,7 @@ CATALOG = {
     "pendulum_lqr": pendulum_lqr,
     "quadrotor": quadrotor,
     "dubins_car": dubins_car,
+    "planar_quadrotor": planar_quadrotor,
 }
 
 __all__ = [
