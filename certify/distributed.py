@@ -10,9 +10,8 @@ meaning of wall time): a task cut short by it leaves undecided boxes, and the ve
 inconclusive, never passed; only a proof that hits the time budget can differ between clusters.
 
 ``cluster_checks(session, nlp_starts)`` is the ``certify.run.Checks`` of a run on a cluster: the
-grid in chunks, the proof in subtrees, the statistical check's samples and its IPOPT starts as
-tasks (the NLP from the grid's seeds, the edge proof and the emptiness check stay in-process:
-they are short).
+grid in chunks, the NLP's starts and the proof's subtrees, the statistical check's samples and its
+IPOPT starts, all as tasks (the edge proof and the emptiness check stay in-process: they are short).
 """
 
 from __future__ import annotations
@@ -25,6 +24,7 @@ from collections.abc import Callable
 import numpy as np
 
 from certify.cluster import Session, run_tasks
+from certify.falsify import sample_c
 from certify.grid import grid_check
 from certify.interval import has_second_order
 from certify.prove import (
@@ -38,6 +38,7 @@ from certify.prove import (
 )
 from certify.results import CheckResult
 from certify.run import Checks
+from certify.sampling_tasks import nlp_from_points
 from certify.search import Budget, Region, boxes_volume, branch_and_bound, stack_boxes
 from certify.statistical import StatisticalConfig, statistical_check
 from pcbf_verify.errors import InputError
@@ -150,15 +151,54 @@ def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, t
     return CheckResult("proof", status, summary, seconds, figures, cex, {"undecided": undecided})
 
 
-def cluster_checks(session: Session | None, nlp_starts: int = 0, layer: bool = True) -> Checks:
+def falsify_distributed(barrier, margin: float = 0.0, starts: int = 100, seed_points=None, seed: int = 0,
+                        session: Session | None = None) -> CheckResult:
+    """``certify.falsify.falsify`` with its starts cut into tasks: the same start points, each solved on a worker.
+
+    The starts are chosen here exactly as falsify chooses them (half from the seed points, the rest
+    random points of C from ``default_rng(seed)``), so every start, and so every solve, is the one
+    the in-process check makes.
+    """
+    t0 = time.perf_counter()
+    system = barrier.system
+    starts = int(starts)
+    if starts < 0:
+        raise ValueError("the number of NLP starts must be >= 0")
+    if starts == 0:
+        return CheckResult("nlp", "skipped", "no NLP starts requested", 0.0, {"starts": 0})
+    rng = np.random.default_rng(seed)
+    seeds = np.zeros((0, system.n)) if seed_points is None else np.atleast_2d(np.asarray(seed_points, dtype=float))
+    seeds = seeds[np.all(np.isfinite(seeds), axis=1)] if len(seeds) else seeds
+    n_seed = min(len(seeds), starts // 2 if starts > 1 else starts)
+    random_pts = sample_c(barrier, rng, starts - n_seed)
+    if len(random_pts) < starts - n_seed:  # C is empty or tiny: fill with points of X
+        random_pts = np.vstack([random_pts, system.sample_box(rng, starts - n_seed - len(random_pts))])
+    x0s = np.vstack([np.clip(seeds[:n_seed], system.lo, system.hi), random_pts]) if n_seed else random_pts
+    figures, cex = nlp_from_points(barrier, x0s, margin, seed, session, source="nlp")
+    figures.update(seeded_starts=int(n_seed), margin=float(margin), seconds_per_start=figures["seconds"] / len(x0s))
+    if cex:
+        status = "failed"
+        summary = (f"{figures['candidates']} of {len(x0s)} starts end below the margin; {len(cex)} distinct re-checked "
+                   f"counterexamples, worst c = {cex[0].c:.4g}")
+    elif figures["failed_solves"] == len(x0s):
+        status, summary = "inconclusive", f"all {len(x0s)} IPOPT solves failed"
+    else:
+        status = "passed"
+        summary = (f"no counterexample from {len(x0s)} starts in {figures['tasks']} tasks ({figures['failed_solves']} "
+                   f"failed solves); best t* = {figures['best_t']:.4g}")
+    return CheckResult("nlp", status, summary, time.perf_counter() - t0, figures, cex[:100])
+
+
+def cluster_checks(session: Session | None, nlp_starts: int = 0, boundary: bool = True) -> Checks:
     """The Checks of a run on ``session``'s cluster; ``nlp_starts`` IPOPT starts from the worst statistical samples.
 
     Without a session the same tasks run in-process (the statistical check's NLP starts included).
     """
-    config = StatisticalConfig(nlp_starts=int(nlp_starts), layer=bool(layer), session=session)
+    config = StatisticalConfig(nlp_starts=int(nlp_starts), boundary=bool(boundary), session=session)
     statistical: Callable[..., CheckResult] = functools.partial(statistical_check, config=config)
     if session is None:
         return Checks(statistical=statistical)
     return Checks(grid=functools.partial(grid_check, session=session),
+                  nlp=functools.partial(falsify_distributed, session=session),
                   prove=functools.partial(prove_distributed, session=session),
                   statistical=statistical)

@@ -16,16 +16,18 @@ below it, a statement such as "P(violation) <= 13.8" (--samples 1) carries no in
 mistyped --samples would pass a gate on almost no evidence.  For N >= 1000, eps < 1 holds for every
 beta a float can hold (ln(1/5e-324) < 745), and the check on eps stays as a second guard.
 
-Second bound, near the boundary of C (where violations live).  A pilot sample of PILOT_SAMPLES
-points uniform on C (its own random stream) fixes tau, the ``layer_quantile`` quantile of h_theta
-over the pilot.  Then a second, independent sample of N_L points is drawn i.i.d. uniform on the
-layer L_tau = {x in B : 0 <= h_theta(x) <= tau} (rejection from the same box B).  tau is fixed
-before the layer sample is drawn, so conditionally on tau, and hence unconditionally,
+Second bound, on the boundary of C (where violations live).  A second, independent sample of N_B
+points is drawn i.i.d. from the distribution D_B: u uniform on C (rejection from the same box B),
+a direction d = z/|z| with z ~ N(0, diag(w)^2) (w: the half-widths of B), and the point found by
+32 bisection steps on the segment from u to where the ray leaves B, keeping the end with
+h_theta >= 0 (certify/sampling_tasks.py).  Every such point is in C and on dC up to 2^-32 of its
+ray's length.  For that distribution, stated as its own claim,
 
-    with confidence 1 - beta over the layer sample,  P_{x ~ Uniform(L_tau)}[ c(x) < m ]  <=  ln(1/beta) / N_L.
+    with confidence 1 - beta over the boundary sample,  P_{x ~ D_B}[ c(x) < m ]  <=  ln(1/beta) / N_B.
 
-Both statements together hold with confidence 1 - 2 beta (union bound).  The layer bound is stated
-beside the first and never replaces it: the statistical level rests on the uniform sample of C.
+Both statements together hold with confidence 1 - 2 beta (union bound).  The boundary bound is
+stated beside the first and never replaces it: the statistical level rests on the uniform sample
+of C, as DESIGN.md says.  D_B puts all its mass on dC, where uniform samples of C put almost none.
 
 Scale: both samples are coarse tasks (certify/sampling_tasks.py, fixed quotas, one random stream
 per task, bounded memory) that run in-process or on a Dask cluster (certify/cluster.py) with the
@@ -46,8 +48,9 @@ from certify.export import Barrier
 from certify.grid import recheck, sampling_box, spread_worst
 from certify.results import CheckResult
 from certify.sampling_tasks import (
+    BISECTION_STEPS,
     TASK_SAMPLES,
-    SampleTask,
+    boundary_task,
     combine_samples,
     nlp_from_points,
     sample_task,
@@ -55,9 +58,7 @@ from certify.sampling_tasks import (
 )
 
 MIN_SAMPLES = 1000  # the floor of a statistical level (see the module docstring)
-PILOT_SAMPLES = 20_000  # samples of C that fix the layer's tau
-LAYER_QUANTILE = 0.02  # tau: this quantile of h_theta over the pilot (the layer holds about 2 % of C)
-LAYER_SHARE = 0.1  # N_L = max(MIN_SAMPLES, LAYER_SHARE * N): about 5x the density of the first sample in the layer
+BOUNDARY_SHARE = 0.1  # N_B = max(MIN_SAMPLES, BOUNDARY_SHARE * N)
 
 
 @dataclass(frozen=True)
@@ -65,14 +66,15 @@ class StatisticalConfig:
     """What the statistical check does beside the uniform sample of C, and where its tasks run."""
 
     nlp_starts: int = 0  # IPOPT starts from the worst samples (spread apart)
-    layer: bool = True  # the second sample, uniform on the layer {0 <= h_theta <= tau}
-    layer_samples: int | None = None  # N_L (default max(MIN_SAMPLES, LAYER_SHARE * N))
-    layer_quantile: float = LAYER_QUANTILE
+    boundary: bool = True  # the second sample, i.i.d. points on dC (D_B of the module docstring)
+    boundary_samples: int | None = None  # N_B (default max(MIN_SAMPLES, BOUNDARY_SHARE * N))
     session: Any = None  # a certify.cluster.Session: the tasks run on its cluster (None: in-process)
     task_samples: int = TASK_SAMPLES  # accepted samples per task (the tasks depend on N and this, never on the cluster)
 
-    def layer_count(self, samples: int) -> int:
-        return int(self.layer_samples) if self.layer_samples is not None else max(MIN_SAMPLES, int(LAYER_SHARE * samples))
+    def boundary_count(self, samples: int) -> int:
+        if self.boundary_samples is not None:
+            return int(self.boundary_samples)
+        return max(MIN_SAMPLES, int(BOUNDARY_SHARE * samples))
 
 
 def pac_epsilon(samples: int, beta: float) -> float:
@@ -96,11 +98,12 @@ def distribution_text(lo, hi) -> str:
     return f"uniform on C, by rejection from the box {box}, which contains C"
 
 
-def layer_distribution_text(tau: float, quantile: float, pilot: int) -> str:
-    """Return the layer sample's distribution in words."""
-    return (f"uniform on the layer L = {{x : 0 <= h_theta(x) <= tau}}, tau = {tau:.6g} (the {quantile:g} quantile of "
-            f"h_theta over a pilot of {pilot} samples uniform on C, drawn before and independently of this sample), "
-            "by rejection from the same box")
+def boundary_distribution_text(lo, hi) -> str:
+    """Return the boundary sample's distribution D_B in words."""
+    box = " x ".join(f"[{a:.6g}, {b:.6g}]" for a, b in zip(lo, hi))
+    return (f"D_B: points on dC, each from a start u uniform on C (rejection from the box {box}), a direction "
+            f"z/|z| with z ~ N(0, diag(half-widths)^2), and {BISECTION_STEPS} bisection steps on the segment from u to "
+            "where the ray leaves the box, keeping the end with h_theta >= 0")
 
 
 def statistical_level_ok(figures: dict, required_samples: int = MIN_SAMPLES) -> bool:
@@ -128,15 +131,15 @@ def statistical_level_ok(figures: dict, required_samples: int = MIN_SAMPLES) -> 
 def _status(f: dict, confirmed: bool, meaningful: bool) -> tuple[str, str]:
     """The statistical check's status and one-line summary from its figures."""
     accepted, samples, violations, margin = f["samples"], f["requested"], f["violations"], f["margin"]
-    layer = f.get("layer") or {}
+    near = f.get("boundary") or {}
     if confirmed:
         if violations:
             worst = f["min_margin"] if f["min_margin"] is not None else math.nan  # NaN c at every violating sample
             return "failed", f"{violations} of {accepted} samples of C violate c >= {margin:g}; worst c = {worst:.4g}"
-        if layer.get("violations"):
-            return "failed", f"{layer['violations']} of {layer['samples']} samples of the layer near dC violate c >= {margin:g}"
+        if near.get("violations"):
+            return "failed", f"{near['violations']} of {near['samples']} samples on dC violate c >= {margin:g}"
         return "failed", "IPOPT from the worst samples found a re-checked counterexample"
-    if violations or layer.get("violations"):
+    if violations or near.get("violations"):
         return "inconclusive", "samples flagged but none confirmed by the re-check; no bound is stated"
     if accepted < samples:
         return "inconclusive", (f"only {accepted} of {samples} samples of C after {f['drawn']} draws (the cap; acceptance "
@@ -144,11 +147,11 @@ def _status(f: dict, confirmed: bool, meaningful: bool) -> tuple[str, str]:
     if not meaningful:
         return "inconclusive", (f"no violation in {accepted} samples of C, but eps = ln(1/beta)/N = {f['epsilon']:.3g} says "
                                 f"nothing: no bound is stated (a statistical level needs eps < 1 and N >= {MIN_SAMPLES})")
-    near = ""
-    if layer.get("violation_bound") is not None:
-        near = f"; near dC: P(violation) <= {layer['violation_bound']:.3g} over {layer['samples']} samples of the layer"
+    on_dc = ""
+    if near.get("violation_bound") is not None:
+        on_dc = f"; on dC (D_B, {near['samples']} samples): P(violation) <= {near['violation_bound']:.3g}"
     return "passed", (f"no violation in {accepted} samples uniform on C: P(violation) <= {f['violation_bound']:.3g} with "
-                      f"confidence 1 - {f['beta']:g}{near}")
+                      f"confidence 1 - {f['beta']:g}{on_dc}")
 
 
 def _task_fields(lo, hi, margin: float, config: StatisticalConfig, keep: int) -> dict:
@@ -159,52 +162,45 @@ def _task_fields(lo, hi, margin: float, config: StatisticalConfig, keep: int) ->
 
 def _run_sample(barrier: Barrier, samples: int, max_draws: int, fields: dict, stream: tuple[int, int],
                 config: StatisticalConfig) -> dict:
-    """One i.i.d. sample as tasks (in-process without a session), combined in task order; ``stream``: (id, seed)."""
+    """One i.i.d. sample as tasks (in-process without a session), combined in task order; ``stream``: (id, seed).
+
+    Stream 0 is the uniform sample of C (``sample_task``), stream 1 the boundary sample (``boundary_task``).
+    """
     tasks = sample_tasks(samples, max_draws, fields, stream, config.task_samples)
-    parts = run_tasks(config.session, sample_task, barrier, tasks)
+    parts = run_tasks(config.session, boundary_task if stream[0] == 1 else sample_task, barrier, tasks)
     out = combine_samples(parts, barrier.system.n, int(fields["keep"]))
     out["tasks"] = len(tasks)
     return out
 
 
-def _layer(barrier: Barrier, samples: int, beta: float, seed: int, fields: dict, config: StatisticalConfig) -> dict:
-    """The pilot (fixes tau), then the layer sample: its figures and PAC bound, and its violating points."""
+def _boundary(barrier: Barrier, samples: int, beta: float, seed: int, fields: dict, config: StatisticalConfig) -> dict:
+    """The boundary sample (i.i.d. from D_B): its figures and PAC bound, its worst and its violating points."""
     t0 = time.perf_counter()
-    pilot_task = SampleTask(**{**fields, "threads": None}, quota=PILOT_SAMPLES, max_draws=1000 * PILOT_SAMPLES,
-                            seed=np.random.SeedSequence(int(seed), spawn_key=(1, 0)), return_h=True)
-    pilot = sample_task(barrier, pilot_task)
-    h = pilot["h_theta"][np.isfinite(pilot["h_theta"])]
-    count = config.layer_count(samples)
-    if len(h) < MIN_SAMPLES:
-        return {"ran": False, "reason": f"the pilot found only {len(h)} samples of C", "pilot_samples": len(h),
-                "requested": count, "violation_bound": None, "violations": 0, "bad": np.zeros((0, barrier.system.n))}
-    tau = float(np.quantile(h, float(config.layer_quantile)))
-    layer_fields = {**fields, "upper": tau}
-    max_draws = int(min(10_000 * count, max(200_000_000, 500 * count)))
-    out = _run_sample(barrier, count, max_draws, layer_fields, (2, seed), config)
+    count = config.boundary_count(samples)
+    max_draws = int(min(1000 * count, max(20_000_000, 100 * count)))
+    out = _run_sample(barrier, count, max_draws, fields, (1, seed), config)
     epsilon = pac_epsilon(out["accepted"], beta) if out["accepted"] else None
     full = out["accepted"] >= count and out["violations"] == 0 and epsilon is not None and epsilon < 1
     figures = {
-        "ran": True, "tau": tau, "quantile": float(config.layer_quantile), "pilot_samples": int(len(h)),
-        "samples": out["accepted"], "requested": count, "drawn": out["drawn"], "max_draws": max_draws,
-        "acceptance": out["in_band_drawn"] / out["drawn"] if out["drawn"] else 0.0, "tasks": out["tasks"],
-        "violations": out["violations"], "non_finite": out["non_finite"],
+        "samples": out["accepted"], "requested": count, "start_draws": out["drawn"], "max_draws": max_draws,
+        "bisection_steps": BISECTION_STEPS, "tasks": out["tasks"], "violations": out["violations"],
+        "non_finite": out["non_finite"], "h_theta_max": out["h_theta_max"],
         "min_margin": float(out["worst_c"][0]) if len(out["worst_c"]) else None,
         "epsilon": epsilon, "violation_bound": epsilon if full else None, "beta": float(beta),
-        "distribution": layer_distribution_text(tau, float(config.layer_quantile), int(len(h))),
+        "distribution": boundary_distribution_text(fields["lo"], fields["hi"]),
         "seconds": time.perf_counter() - t0,
     }
     if not full and out["violations"] == 0:
-        figures["reason"] = f"only {out['accepted']} of {count} layer samples after {out['drawn']} draws (the cap)"
+        figures["reason"] = f"only {out['accepted']} of {count} boundary samples after {out['drawn']} start draws (the cap)"
     figures.update(bad=out["bad"], worst_c=out["worst_c"], worst_x=out["worst_x"])
     return figures
 
 
-def _nlp(barrier: Barrier, main: dict, layer: dict, margin: float, seed: int, config: StatisticalConfig):
+def _nlp(barrier: Barrier, main: dict, near: dict, margin: float, seed: int, config: StatisticalConfig):
     """IPOPT from the worst samples of both samples (spread apart): figures and counterexamples."""
     lo, hi = barrier.system.lo, barrier.system.hi
-    cand_x = np.concatenate([main["worst_x"], layer.get("worst_x", np.zeros((0, barrier.system.n)))])
-    cand_c = np.concatenate([main["worst_c"], layer.get("worst_c", np.zeros(0))])
+    cand_x = np.concatenate([main["worst_x"], near.get("worst_x", np.zeros((0, barrier.system.n)))])
+    cand_c = np.concatenate([main["worst_c"], near.get("worst_c", np.zeros(0))])
     starts = spread_worst(cand_x, cand_c, int(config.nlp_starts), (hi - lo) / 50.0)
     if len(starts) == 0:
         return {"starts": 0}, []
@@ -222,7 +218,7 @@ def statistical_check(
 ) -> CheckResult:
     """Uniform rejection samples of C from a box that holds C; passed with the PAC bound if none violates.
 
-    ``config`` adds the layer sample near dC, IPOPT from the worst samples, and the cluster session.
+    ``config`` adds the boundary sample on dC, IPOPT from the worst samples, and the cluster session.
     """
     t0 = time.perf_counter()
     config = config or StatisticalConfig()
@@ -236,19 +232,19 @@ def statistical_check(
     max_draws = int(max_draws or min(1000 * samples, max(20_000_000, 100 * samples)))
     fields = _task_fields(lo, hi, margin, config, 2 * int(config.nlp_starts) + 100)
     main = _run_sample(barrier, samples, max_draws, fields, (0, seed), config)
-    layer = _layer(barrier, samples, beta, seed, fields, config) if config.layer else {}
-    bad = np.concatenate([main["bad"], layer.get("bad", np.zeros((0, barrier.system.n)))])
+    near = _boundary(barrier, samples, beta, seed, fields, config) if config.boundary else {}
+    bad = np.concatenate([main["bad"], near.get("bad", np.zeros((0, barrier.system.n)))])
     counterexamples = recheck(barrier, main["bad"], margin, "sampling") if len(main["bad"]) else []
-    if len(layer.get("bad", [])):
-        counterexamples += recheck(barrier, layer["bad"], margin, "layer-sampling")
+    if len(near.get("bad", [])):
+        counterexamples += recheck(barrier, near["bad"], margin, "boundary-sampling")
     nlp_figures: dict = {"starts": 0}
     if config.nlp_starts and not counterexamples and not len(bad):
-        nlp_figures, nlp_cex = _nlp(barrier, main, layer, margin, seed, config)
+        nlp_figures, nlp_cex = _nlp(barrier, main, near, margin, seed, config)
         counterexamples += nlp_cex
     figures = _figures(main, samples, max_draws, beta, margin, lo, hi)
     figures["nlp"] = nlp_figures
-    if layer:
-        figures["layer"] = {k: v for k, v in layer.items() if k not in ("bad", "worst_c", "worst_x")}
+    if near:
+        figures["boundary"] = {k: v for k, v in near.items() if k not in ("bad", "worst_c", "worst_x")}
     figures["execution"] = {"tasks": main["tasks"], "where": config.session.description if config.session else "in-process"}
     status, summary = _status(figures, bool(counterexamples), figures["epsilon"] is not None
                               and figures["epsilon"] < 1.0 and main["accepted"] >= MIN_SAMPLES)
@@ -301,17 +297,15 @@ def statistical_section(figures: dict, requested_epsilon: float | None) -> dict:
                       f"P[c(x) < m] <= eps = ln(1/beta)/N = {eps:.4g} for x drawn from that distribution. "
                       "This bounds the violating fraction of C; it is not a proof for every point."),
     }
-    layer = figures.get("layer") or {}
-    if layer.get("violation_bound") is not None:
-        nl, el = int(layer["samples"]), float(layer["violation_bound"])
-        section["layer"] = {
-            "samples": nl, "beta": beta, "violation_bound": el, "tau": float(layer["tau"]),
-            "quantile": float(layer["quantile"]), "pilot_samples": int(layer["pilot_samples"]),
-            "distribution": layer["distribution"], "draws": layer.get("drawn"),
-            "statement": (f"With confidence 1 - {beta:g} over a second, independent sample of {nl} points "
-                          f"({layer['distribution']}): P[c(x) < m] <= ln(1/beta)/N_L = {el:.4g} for x drawn from that "
-                          f"layer distribution. Both statements hold together with confidence 1 - {2 * beta:g} "
-                          "(union bound)."),
+    near = figures.get("boundary") or {}
+    if near.get("violation_bound") is not None:
+        nb, eb = int(near["samples"]), float(near["violation_bound"])
+        section["boundary"] = {
+            "samples": nb, "beta": beta, "violation_bound": eb, "distribution": near["distribution"],
+            "bisection_steps": int(near["bisection_steps"]), "draws": near.get("start_draws"),
+            "statement": (f"With confidence 1 - {beta:g} over a second, independent sample of {nb} points on dC "
+                          f"({near['distribution']}): P[c(x) < m] <= ln(1/beta)/N_B = {eb:.4g} for x drawn from D_B. "
+                          f"Both statements hold together with confidence 1 - {2 * beta:g} (union bound)."),
         }
     nlp = figures.get("nlp") or {}
     if nlp.get("starts"):

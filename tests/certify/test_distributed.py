@@ -19,16 +19,19 @@ import numpy as np
 import pytest
 
 from certify.cluster import ClusterSpec, barrier_from_bytes, check_address, open_session, pack_barrier
-from certify.distributed import prove_distributed
-from certify.grid import grid_check
-from certify.sampling_tasks import plan_samples
-from certify.statistical import StatisticalConfig, statistical_check
+from certify.distributed import falsify_distributed, prove_distributed
+from certify.evaluator import FastEvaluator
+from certify.falsify import falsify
+from certify.grid import grid_check, sampling_box
+from certify.sampling_tasks import boundary_points, plan_samples
+from certify.statistical import StatisticalConfig, statistical_check, statistical_section
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.errors import InputError
 
 ROOT = Path(__file__).resolve().parents[2]
 MODEL = ROOT / "reports" / "double_integrator" / "model.pt"
-VOLATILE = {"seconds", "task_seconds", "execution", "where"}
+VOLATILE = {"seconds", "task_seconds", "execution", "where", "seconds_per_start", "build_seconds"}
+SEEDS = np.array([[0.5, -0.5], [3.0, 1.0], [-4.0, 0.2], [1.0, 1.0]])
 
 
 class InlineSession:
@@ -59,9 +62,10 @@ def _summary(result) -> dict:
 
 def _runs(barrier, session) -> dict:
     """The three distributed checks with small budgets (a box budget, not a time budget, so the counts are exact)."""
-    stat = StatisticalConfig(nlp_starts=6, layer_samples=1000, task_samples=600, session=session)
+    stat = StatisticalConfig(nlp_starts=6, boundary_samples=1000, task_samples=600, session=session)
     return {
         "grid": _summary(grid_check(barrier, resolution=400, session=session)),
+        "nlp": _summary(falsify_distributed(barrier, starts=30, seed_points=SEEDS, seed=2, session=session)),
         "proof": _summary(prove_distributed(barrier, max_boxes=400, max_seconds=300, session=session, tasks=4)),
         "statistical": _summary(statistical_check(barrier, samples=2000, seed=3, config=stat)),
     }
@@ -80,19 +84,42 @@ def in_process(barrier):
 def test_the_task_path_gives_the_in_process_results(barrier, in_process):
     """Chunked grid (2 tasks), 4 proof subtrees, 4 + 2 sample tasks and IPOPT tasks: as without a session."""
     assert in_process["grid"]["figures"]["points"] == 160_000  # more than one grid task
-    assert in_process["statistical"]["figures"]["layer"]["tasks"] == 2
+    assert in_process["statistical"]["figures"]["boundary"]["tasks"] == 2
     assert in_process["statistical"]["figures"]["nlp"]["starts"] == 6
     assert _runs(barrier, InlineSession()) == in_process
 
 
-def test_the_statistical_check_states_both_bounds(in_process):
+def test_the_nlp_tasks_solve_the_starts_falsify_solves(barrier, in_process):
+    plain = falsify(barrier, starts=30, seed_points=SEEDS, seed=2).figures
+    tasks = in_process["nlp"]["figures"]
+    assert tasks["tasks"] == 2 and tasks["seeded_starts"] == plain["seeded_starts"] == 4
+    for key in ("starts", "failed_solves", "return_statuses", "best_t", "best_x", "candidates"):
+        assert tasks[key] == plain[key], key
+
+
+def test_the_statistical_check_states_both_bounds(barrier, in_process):
     f = in_process["statistical"]["figures"]
     assert in_process["statistical"]["status"] == "passed"
     assert f["samples"] == 2000 and f["violation_bound"] == pytest.approx(np.log(1e6) / 2000)
-    layer = f["layer"]
-    assert layer["samples"] == 1000 and layer["violation_bound"] == pytest.approx(np.log(1e6) / 1000)
-    assert 0 < layer["tau"] and "pilot of 20000 samples" in layer["distribution"]
-    assert layer["acceptance"] < f["acceptance"]  # the layer is a thin part of C
+    near = f["boundary"]
+    assert near["samples"] == 1000 and near["violation_bound"] == pytest.approx(np.log(1e6) / 1000)
+    assert 0 <= near["h_theta_max"] < 1e-6  # the points lie on dC (h_theta >= 0 and tiny)
+    assert "bisection steps" in near["distribution"]
+    section = statistical_section(f, None)
+    assert section["statement"].startswith("With confidence 1 - beta = 1 - 1e-06 over the 2000 samples (uniform on C")
+    assert "P[c(x) < m] <= eps = ln(1/beta)/N" in section["statement"]
+    assert "1 - 2e-06 (union bound)" in section["boundary"]["statement"]
+
+
+def test_boundary_points_are_on_the_boundary_of_c(barrier):
+    evaluator = FastEvaluator(barrier)
+    lo, hi = sampling_box(barrier)
+    rng = np.random.default_rng(1)
+    u = lo + (hi - lo) * rng.random((4000, 2))
+    u = u[evaluator.evaluate(u, keep=("h_theta",))["h_theta"] >= 0][:200]
+    x = boundary_points(evaluator, u, rng, lo, hi)
+    h = barrier.evaluate(x)["h_theta"]
+    assert np.all(h >= 0) and np.all(h < 1e-6)
 
 
 def test_sample_tasks_depend_on_n_only():
