@@ -17,7 +17,8 @@ from certify.render import GEQ, H_THETA, LEQ, B, C, Doc, M, N, Seg, T, mt, prose
 
 BETA = M(r"$\beta$", r"$\beta$")
 CHECK_LABELS = {"grid": "dense grid", "nlp": "NLP search (IPOPT)", "proof": "interval proof", "edge": "edge rule",
-                "statistical": "sampling (PAC bound)", "emptiness": "C non-empty", "robust": "robust claim"}
+                "statistical": "sampling (PAC bound)", "emptiness": "C non-empty", "robust": "robust claim",
+                "containment": "C inside S"}
 # Figures of the "Figures" section, paired two to a row in this order; the loop and closed-loop figures sit in
 # their own sections.
 PAIRED_FIGURES = ("sets", "margin", "proof", "robust_proof", "training")
@@ -58,6 +59,10 @@ def _proof_segments(cert: dict) -> list[Seg]:
         if f.get("h_theta_upper_bound") is not None:
             segs += [T(", "), H_THETA, T(" "), LEQ, T(" "), N(f["h_theta_upper_bound"]), T(" there")]
         segs.append(T("."))
+    inside = check_of(cert, "containment")
+    if inside is not None:  # a barrier not below h by construction (polynomial): C inside {h >= 0} was proved apart
+        segs += [T(" C inside S ("), H_THETA, T(" "), GEQ, T(" 0 implies h "), GEQ, T(" 0 on X, check containment): "),
+                 B(str(inside.get("status"))), T(".")]
     return segs
 
 
@@ -90,6 +95,7 @@ def _system_words(cert: dict) -> list[Seg]:
 def _sound_paragraphs(doc: Doc, cert: dict) -> None:
     proof, edge = check_of(cert, "proof"), check_of(cert, "edge")
     shown = (proof or {}).get("status") == "passed" and (edge or {}).get("status") == "passed"
+    shown = shown and (check_of(cert, "containment") or {"status": "passed"}).get("status") == "passed"
     margin = [T(" with margin "), mt(f"m = {_num(cert['claim'].get('margin'))}")]
     if shown:
         doc.para(B("Verdict: certified (level: sound)."), T(" Interval branch-and-bound proved, "), *_system_words(cert),

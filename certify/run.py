@@ -28,6 +28,7 @@ from typing import Callable
 import numpy as np
 
 from certify.certification import Certification, CertifyOptions
+from certify.containment import prove_inside_safe_set
 from certify.edge import prove_edge
 from certify.emptiness import emptiness_check
 from certify.export import Barrier
@@ -104,6 +105,7 @@ class Checks:
     prove_edge: Callable[..., CheckResult] = prove_edge
     statistical: Callable[..., CheckResult] = statistical_check
     emptiness: Callable[..., CheckResult] = emptiness_check
+    containment: Callable[..., CheckResult] = prove_inside_safe_set
 
 
 def _recheck_all(barrier: Barrier, checks: list[CheckResult], margin: float) -> list[Counterexample]:
@@ -199,6 +201,11 @@ def _proof_checks(run: Checks, barrier: Barrier, options: CertifyOptions, progre
         edge = _run("edge", lambda: run.prove_edge(barrier, level=0.0, **budget), progress)
         checks.append(edge)
         proof_passed = proof.status == "passed" and edge.status == "passed"
+        if barrier.claims_inside_s and not barrier.below_h:  # C inside {h >= 0} is not by construction: prove it
+            inside = _run("containment", lambda: run.containment(barrier, **budget), progress)
+            checks.append(inside)
+            if inside.status != "passed":
+                return False  # no level of the claim stands while C may leave S (nothing samples this half)
     # The statistical check stands in where no proof ran, and where the user accepts it after an unfinished proof.
     if not _recheck_all(barrier, checks, margin) and not proof_passed and (not proof_ran or options.accept_statistical):
         checks.append(_run("statistical", lambda: run.statistical(

@@ -78,6 +78,8 @@ class Barrier(ABC):
 
     kind: ClassVar[str]
     below_h: ClassVar[bool] = False  # h_theta <= h everywhere (C inside S; h < 0 decides "outside C")
+    # The certificate claims C inside {h >= 0} although h_theta is not below h: a proof of it must run.
+    claims_inside_s: ClassVar[bool] = False
     system: ControlAffineSystem
     alpha: Alpha
 

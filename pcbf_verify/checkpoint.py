@@ -18,8 +18,9 @@ from typing import Any
 
 import torch
 
-from pcbf_verify.barrier import ACTIVATIONS, Alpha, NeuralBarrier
+from pcbf_verify.barrier import ACTIVATIONS, Alpha, Barrier, NeuralBarrier
 from pcbf_verify.errors import InputError
+from pcbf_verify.polynomial import MAX_DEGREE, MAX_TERMS, FeatureMap, PolynomialBarrier
 from pcbf_verify.systems import ControlAffineSystem, get_system
 from pcbf_verify.untrusted import MAPPING_TYPES, SEQUENCE_TYPES, check_plain, fail, read_payload, show
 
@@ -30,6 +31,10 @@ SYSTEM_KEYS = ("ref", "params", "fingerprint")
 ARCHITECTURE_KEYS = ("features", "periodic", "in_features", "hidden", "activation")
 NORMALIZATION_KEYS = ("center", "scale")
 ALPHA_KEYS = ("kind", "gamma")
+# A polynomial barrier (kind "polynomial", from pcbf-train --method sos): the same format tag and version,
+# its own sections instead of the network's.  A file without "kind" is neural, exactly as before.
+POLYNOMIAL_REQUIRED = ("format", "version", "kind", "system", "architecture", "polynomial", "alpha", "training", "history")
+POLYNOMIAL_KEYS = ("trig", "center", "scale", "exponents", "coefficients")
 
 # Limits (docs/model-format.md, "Limits").  All are far above what pcbf-train writes.
 MAX_LAYERS = 64
@@ -96,15 +101,42 @@ def atomic_write_bytes(path: Path, writer) -> None:
         raise
 
 
-def save_model(path, barrier: NeuralBarrier, training: dict, history: dict, extra: dict | None = None) -> None:
-    payload = model_payload(barrier, training, history, extra)
+def polynomial_payload(barrier: PolynomialBarrier, training: dict, history: dict, extra: dict | None = None) -> dict:
+    system = barrier.system
+    fmap = barrier.fmap
+    payload = {
+        "format": FORMAT_TAG,
+        "version": FORMAT_VERSION,
+        "kind": "polynomial",
+        "system": {"ref": system.reference, "params": _plain(system.params), "fingerprint": system.fingerprint},
+        "architecture": barrier.architecture(),
+        "polynomial": {"trig": list(fmap.trig), "center": list(fmap.center), "scale": list(fmap.scale),
+                       "exponents": torch.as_tensor(barrier.exponents.copy(), dtype=torch.int64),
+                       "coefficients": torch.as_tensor(barrier.coefficients.copy(), dtype=torch.float64)},
+        "alpha": barrier.alpha.to_dict(),
+        "training": _plain(training),
+        "history": _plain(history),
+    }
+    for key, value in (extra or {}).items():
+        if key in POLYNOMIAL_REQUIRED:
+            raise ValueError(f"extra key {key!r} would overwrite a required model file key")
+        payload[key] = _plain(value)
+    return payload
+
+
+def save_model(path, barrier: Barrier, training: dict, history: dict, extra: dict | None = None) -> None:
+    """Write a neural or a polynomial barrier's model file (atomically)."""
+    if barrier.kind == "polynomial":
+        payload = polynomial_payload(barrier, training, history, extra)
+    else:
+        payload = model_payload(barrier, training, history, extra)
     atomic_write_bytes(Path(path), lambda handle: torch.save(payload, handle))
 
 
 class LoadedModel:
     """A validated model: the system, the barrier, and numpy-batched h(x) and condition(x)."""
 
-    def __init__(self, path: Path, payload: dict, system: ControlAffineSystem, barrier: NeuralBarrier):
+    def __init__(self, path: Path, payload: dict, system: ControlAffineSystem, barrier: Barrier):
         self.path = path
         self.payload = payload
         self.system = system
@@ -322,6 +354,11 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
     if type(version) is not int or version != FORMAT_VERSION:  # True == 1 and 1.0 == 1 are not versions
         fail(path, f"unsupported format version {show(version)} (this pcbf-verify reads version {FORMAT_VERSION})")
     check_plain(path, payload)
+    kind = payload.get("kind", "neural")
+    if type(kind) is not str or kind not in ("neural", "polynomial"):
+        fail(path, f"kind must be 'neural' or 'polynomial', not {show(kind)}")
+    if kind == "polynomial":
+        return _polynomial_model(path, payload, system)
     missing = [k for k in REQUIRED_KEYS if k not in payload]
     if missing:
         fail(path, f"missing keys: {', '.join(missing)}")
@@ -344,6 +381,58 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
         fail(path, f"architecture.features must be the system's feature names {barrier.feature_names()}, "
               f"not {[f[:40] for f in features]}")
     barrier.eval()
+    return LoadedModel(Path(path), payload, built, barrier)
+
+
+def _tensor(path, value, dtype: torch.dtype, ndim: int, what: str) -> torch.Tensor:
+    if not isinstance(value, torch.Tensor) or value.dtype != dtype or value.dim() != ndim:
+        fail(path, f"{what} must be a {str(dtype).replace('torch.', '')} tensor of {ndim} dimension(s), not {show(value)}")
+    return value
+
+
+def _polynomial_section(path, payload, built: ControlAffineSystem) -> tuple[FeatureMap, torch.Tensor, torch.Tensor]:
+    poly = _section(path, payload, "polynomial", POLYNOMIAL_KEYS)
+    trig = poly["trig"]
+    if type(trig) is not list or len(trig) != built.n or not all(type(t) is bool for t in trig):
+        fail(path, f"polynomial.trig must be a list of {built.n} booleans (true/false), not {show(trig)}")
+    center = _numbers(path, poly["center"], built.n, "polynomial.center")
+    scale = _numbers(path, poly["scale"], built.n, "polynomial.scale")
+    fmap = FeatureMap.for_system(built, trig)
+    # The state box's midpoint and half-width exactly as pcbf-train computes them: any other is not the format's function.
+    if tuple(center) != fmap.center or tuple(scale) != fmap.scale:
+        fail(path, "polynomial.center and polynomial.scale must be the state box's midpoint and half-width")
+    exponents = _tensor(path, poly["exponents"], torch.int64, 2, "polynomial.exponents")
+    coefficients = _tensor(path, poly["coefficients"], torch.float64, 1, "polynomial.coefficients")
+    terms = exponents.shape[0]
+    if not 0 < terms <= MAX_TERMS or exponents.shape[1] != fmap.count or coefficients.shape[0] != terms:
+        fail(path, f"polynomial.exponents must be (terms, {fmap.count}) and coefficients (terms,), 1 <= terms <= "
+              f"{MAX_TERMS}; got {tuple(exponents.shape)} and {tuple(coefficients.shape)}")
+    if bool((exponents < 0).any()) or int(exponents.sum(dim=1).max()) > MAX_DEGREE:
+        fail(path, f"polynomial.exponents must be >= 0 with total degree <= {MAX_DEGREE} per term")
+    if torch.unique(exponents, dim=0).shape[0] != terms:
+        fail(path, "polynomial.exponents repeat a monomial")
+    if not bool(torch.isfinite(coefficients).all()):
+        fail(path, "polynomial.coefficients has non-finite entries")
+    return fmap, exponents, coefficients
+
+
+def _polynomial_model(path, payload: dict, system) -> LoadedModel:
+    missing = [k for k in POLYNOMIAL_REQUIRED if k not in payload]
+    if missing:
+        fail(path, f"missing keys: {', '.join(missing)}")
+    for name in ("training", "history"):
+        if type(payload[name]) not in MAPPING_TYPES:
+            fail(path, f"training and history must be dicts ({name} is {show(payload[name])})")
+    built = _system(path, payload, system)
+    fmap, exponents, coefficients = _polynomial_section(path, payload, built)
+    alpha_obj = _alpha(path, payload)
+    try:
+        barrier = PolynomialBarrier(built, fmap, exponents.numpy().copy(), coefficients.numpy().copy(), alpha_obj)
+    except (RuntimeError, ValueError) as exc:
+        fail(path, f"cannot build the barrier ({type(exc).__name__}: {str(exc)[:160]})")
+    arch = payload["architecture"]
+    if type(arch) not in MAPPING_TYPES or not _same(dict(arch), _plain(barrier.architecture())):
+        fail(path, f"architecture must describe the polynomial ({barrier.architecture()}), not {show(arch)}")
     return LoadedModel(Path(path), payload, built, barrier)
 
 

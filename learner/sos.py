@@ -1,0 +1,412 @@
+"""SOS synthesis of a polynomial barrier under input limits (``pcbf-train SYSTEM --method sos``).
+
+The program, in the features z of pcbf_verify.polynomial (plain states normalized to [-1, 1] on X,
+angles as s = sin, c = cos with the ideal s^2 + c^2 - 1), with X = {g_j(z) >= 0} and the safe set
+S = {s_i(z) >= 0}:
+
+* condition under U (Dai & Permenter 2023, one multiplier per vertex): with SOS lambda_v, sigma_0,
+
+      sum_v lambda_v(z) c_v(z) - sigma_0(z) b(z) - eps  in  Sigma + sum_j tau_j g_j + <ideal>,   eps > 0,
+
+  c_v = grad b . (f + g v) + gamma b.  On {b >= 0} in X this gives sum_v lambda_v c_v >= eps > 0, and since
+  every lambda_v >= 0, some c_v > 0: max_v c_v > 0, the vertex condition, strictly.  "max over v >= 0" is a
+  disjunction; the multipliers are the state-dependent choice of a vertex, with no partition constraint needed
+  (a positive weighted sum has a positive term).  tau_j are SOS, the ideal's multipliers free polynomials.
+* containment: s_i - b  in  Sigma + sum_j tau_ij g_j + <ideal>, i.e. b <= s_i on X, so b >= 0 implies
+  s_i >= 0.  S here is {h >= 0} when h is polynomial, else the system's safe box shrunk by ``inset`` of its
+  half-width (the catalog's h is a soft-min, never polynomial, and {h >= 0} lies just inside the box): the
+  certifier then proves {b >= 0} inside {h >= 0} itself (certify/containment.py).  b <= s_i also fixes b's
+  scale (no normalization needed; eps > 0 keeps b from the trivial b = 0).
+* objective: the mean of min(b, cap) over the points of a grid of S where the current b >= -band (a concave
+  surrogate of the volume of {b >= 0}, blind to far points that would pull b up everywhere instead of
+  moving its zero level outward).
+
+The bilinear terms are fixed in turn (alternation): the multiplier step fixes b and maximizes eps (trace of the
+lambda_v Gram matrices = 1); the barrier step fixes lambda_v, sigma_0 and eps (at ``keep`` eps*) and maximizes
+the objective; the current b stays feasible in it.  The start is t (1 - V/rho), V the LQR Lyapunov function of
+the linearization at the equilibrium, t the largest scale <= 1 with t (1 - V/rho) <= s_i on X.  The surrogate
+can rise while the set shrinks, so the round with the largest set is the result.
+
+Trigonometric systems use the substitution s = sin, c = cos with s^2 + c^2 = 1 rather than a Taylor model: the
+pendulums' f is then exactly polynomial in (s, c, omega), with no remainder to bound, and b is a polynomial in
+the same features (2 pi periodic in the angle by construction).  The price is one more variable per angle.
+
+Every SDP answer holds only to the solver's tolerance: nothing here certifies anything.  The result is a
+``PolynomialBarrier`` that pcbf-certify proves (or refutes) with the interval prover.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+import casadi as ca
+import cvxpy as cp
+import numpy as np
+import scipy.linalg
+
+from learner.sos_program import LinPoly, Program, even_up, monomials
+from pcbf_verify.barrier import Alpha
+from pcbf_verify.errors import InputError
+from pcbf_verify.polynomial import (
+    FeatureMap,
+    NotPolynomial,
+    Poly,
+    PolynomialBarrier,
+    p_add,
+    p_const,
+    p_degree,
+    p_mul,
+    p_scale,
+    p_var,
+    polynomial_form,
+    trig_states,
+)
+from pcbf_verify.systems.base import ControlAffineSystem
+
+
+@dataclass(frozen=True)
+class SOSConfig:
+    degree: int = 4  # of b
+    multiplier_degree: int = 2  # of the vertex multipliers lambda_v
+    iterations: int = 60  # alternation rounds (each: a multiplier step and a barrier step)
+    gamma: float = 1.0
+    inset: float = 0.01  # the safe box shrunk by this fraction of its half-width (non-polynomial h)
+    cap: float = 0.01  # the objective's truncation level of b (b = 1 at the equilibrium)
+    band: float = 0.1  # the objective sees the points where the current b >= -band
+    keep: float = 0.1  # the barrier step keeps this fraction of the multiplier step's eps (strictness)
+    points: int = 2000  # objective points: a regular grid of S with about this many
+    tolerance: float = 1e-3  # growth (fraction of S's grid) over three rounds below which the alternation stops
+    solver: str = "CLARABEL"  # SCS is tried when it fails
+
+    def __post_init__(self):
+        if not (isinstance(self.degree, int) and 2 <= self.degree <= 16 and self.degree % 2 == 0):
+            raise ValueError("the SOS degree must be an even integer in 2..16")
+        if not (isinstance(self.multiplier_degree, int) and 0 <= self.multiplier_degree <= 8
+                and self.multiplier_degree % 2 == 0):
+            raise ValueError("the multiplier degree must be an even integer in 0..8")
+        if not (0 <= self.inset < 0.5 and self.gamma > 0 and self.cap > 0 and self.iterations >= 0):
+            raise ValueError("SOS needs 0 <= inset < 0.5, gamma > 0, cap > 0, iterations >= 0")
+        if self.solver not in ("CLARABEL", "SCS"):
+            raise ValueError("the SOS solver is CLARABEL or SCS")
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+
+# The system in features -----------------------------------------------------------------------
+
+@dataclass
+class SOSData:
+    """The polynomial data of one system: features, vertex fields F_v (per feature), X, S, the ideal."""
+
+    fmap: FeatureMap
+    fields: list  # [vertex][feature] Poly: dz/dt under u = v
+    region: list  # X = {g >= 0}
+    safe: list  # S = {s >= 0}
+    ideal: list
+    equilibrium: np.ndarray  # in x
+    safe_from: str  # "h" or "safe box"
+
+    @property
+    def reduced(self) -> tuple:
+        """The cosine features (kept to degree <= 1, see ``monomials``)."""
+        return tuple(self.fmap.index(i) + 1 for i, t in enumerate(self.fmap.trig) if t)
+
+
+def _face(fmap: FeatureMap, i: int, lo: float, hi: float) -> Poly | None:
+    """lo <= x_i <= hi as one polynomial >= 0 in the features; None for a full turn of an angle."""
+    n = fmap.count
+    j = fmap.index(i)
+    mid, half = (hi + lo) / 2, (hi - lo) / 2
+    if fmap.trig[i]:
+        if half >= np.pi - 1e-12:
+            return None
+        # cos(x - mid) - cos(half) >= 0
+        return p_add(p_add(p_var(j + 1, n, np.cos(mid)), p_var(j, n, np.sin(mid))), p_const(-np.cos(half), n))
+    # 1 - ((x - mid) / half)^2 with x = center + scale z
+    y = p_var(j, n, fmap.scale[i] / half, (fmap.center[i] - mid) / half)
+    return p_add(p_const(1.0, n), p_mul(y, y), -1.0)
+
+
+def sos_data(system: ControlAffineSystem, inset: float) -> SOSData:
+    """The system as polynomials, or InputError naming the operation that is not polynomial."""
+    try:
+        trig = trig_states(system, [system.f, system.g])
+        fmap = FeatureMap.for_system(system, trig)
+        f = polynomial_form(system, system.f, fmap, "f")
+        g = polynomial_form(system, system.g, fmap, "g")
+    except NotPolynomial as exc:
+        raise InputError(f"--method sos needs polynomial f and g (after s = sin, c = cos): {exc}") from None
+    n, m = system.n, system.inputs.dim
+    fields = []
+    for v in system.inputs.vertices:
+        xdot = [p_add(f[i], {}) for i in range(n)]
+        for i in range(n):
+            for k in range(m):
+                xdot[i] = p_add(xdot[i], p_scale(g[i + n * k], float(v[k])))
+        fz = []
+        for i in range(n):
+            j = fmap.index(i)
+            if fmap.trig[i]:
+                fz += [p_mul(p_var(j + 1, fmap.count), xdot[i]), p_mul(p_var(j, fmap.count, -1.0), xdot[i])]
+            else:
+                fz.append(p_scale(xdot[i], 1.0 / fmap.scale[i]))
+        fields.append(fz)
+    region = [p for p in (_face(fmap, i, system.lo[i], system.hi[i]) for i in range(n)) if p is not None]
+    try:
+        safe, safe_from = [polynomial_form(system, system.h, fmap, "h")[0]], "h"
+    except NotPolynomial as exc:
+        if system.safe_box is None:
+            raise InputError(f"--method sos needs a polynomial h or a safe box: {exc}") from None
+        lo, hi = system.safe_set_bounds()
+        lo, hi = np.maximum(lo, system.lo), np.minimum(hi, system.hi)
+        half = (hi - lo) / 2
+        safe = [p for p in (_face(fmap, i, lo[i] + inset * half[i], hi[i] - inset * half[i]) for i in range(n))
+                if p is not None]
+        safe_from = "safe box"
+    return SOSData(fmap, fields, region, safe, fmap.ideal(), _equilibrium(system), safe_from)
+
+
+def _equilibrium(system: ControlAffineSystem) -> np.ndarray:
+    """The centre of the safe box (or of X) if it is an equilibrium with u = 0 in U."""
+    lo, hi = system.safe_set_bounds()
+    xe = (np.maximum(lo, system.lo) + np.minimum(hi, system.hi)) / 2
+    ev = system.evaluate(xe[None, :])
+    if np.max(np.abs(ev["f"][0])) > 1e-9 or not np.all(system.inputs.A @ np.zeros(system.m) <= system.inputs.b - 1e-9):
+        raise InputError(f"--method sos starts from the linearization at the centre of S, {xe.tolist()}, which must "
+                         "be an equilibrium with u = 0 inside U")
+    return xe
+
+
+# The start: a level set of the LQR Lyapunov function ------------------------------------------
+
+def lqr_quadratic(system: ControlAffineSystem, data: SOSData) -> Poly:
+    """V = y^T P y in the features, y the state offset from the equilibrium over the box half-widths.
+
+    An angle's offset enters as sin(x - x_e) and its square as 2 - 2 cos(x - x_e) (both exact
+    in s and c, and equal to the offset to second order).
+    """
+    fmap, xe, n = data.fmap, data.equilibrium, system.n
+    A = np.asarray(ca.Function("A", [system.x], [ca.jacobian(system.f, system.x)])(xe), dtype=float)
+    B = np.asarray(ca.Function("B", [system.x], [system.g])(xe), dtype=float).reshape(n, -1)
+    D = np.diag(fmap.scale)
+    Ay, By = np.linalg.solve(D, A @ D), np.linalg.solve(D, B)
+    P = scipy.linalg.solve_continuous_are(Ay, By, np.eye(n), np.eye(By.shape[1]))
+    nv = fmap.count
+
+    def offset(i: int) -> Poly:
+        j = fmap.index(i)
+        if fmap.trig[i]:
+            return p_scale(p_add(p_var(j, nv, np.cos(xe[i])), p_var(j + 1, nv, -np.sin(xe[i]))), 1.0 / fmap.scale[i])
+        return p_var(j, nv, 1.0, (fmap.center[i] - xe[i]) / fmap.scale[i])
+
+    V: Poly = {}
+    for i in range(n):
+        for k in range(n):
+            if i == k and fmap.trig[i]:
+                j = fmap.index(i)
+                term = p_scale(p_add(p_const(2.0, nv), p_add(p_var(j + 1, nv, 2 * np.cos(xe[i])),
+                                                             p_var(j, nv, 2 * np.sin(xe[i]))), -1.0), 1.0 / fmap.scale[i] ** 2)
+            else:
+                term = p_mul(offset(i), offset(k))
+            V = p_add(V, p_scale(term, float(P[i, k])))
+    return V
+
+
+# The two steps of the alternation -------------------------------------------------------------
+
+def _condition(b: LinPoly, data: SOSData, vertex: int, gamma: float) -> LinPoly:
+    """c_v(b) = grad b . F_v + gamma b (F_v the feature field under u = v)."""
+    out = b.scale(gamma)
+    for j, F in enumerate(data.fields[vertex]):
+        if F:
+            out = out + b.deriv(j) * LinPoly.known(F)
+    return out
+
+
+@dataclass
+class Degrees:
+    barrier: int
+    multiplier: int
+    condition: int  # of the whole condition polynomial (even)
+    sigma: int
+
+    @classmethod
+    def of(cls, data: SOSData, degree: int, multiplier: int) -> Degrees:
+        field_degree = max((p_degree(F) for fz in data.fields for F in fz if F), default=0)
+        c = max(degree, degree - 1 + field_degree)
+        total = even_up(multiplier + c)
+        return cls(degree, multiplier, total, max(total - degree, 0))
+
+
+def _at(points_z: np.ndarray, basis: list) -> np.ndarray:
+    """Monomial values (N, len(basis)) at feature points."""
+    E = np.array(basis, dtype=float)
+    return np.prod(points_z[:, None, :] ** E[None, :, :], axis=2)
+
+
+def multiplier_step(b: Poly, data: SOSData, deg: Degrees, gamma: float, solver: str) -> tuple[dict, dict]:
+    """With b fixed: lambda_v, sigma_0 maximizing eps (sum of the lambda_v traces = 1)."""
+    nvar = data.fmap.count
+    prog = Program(nvar, data.reduced)
+    lam = [prog.sos(deg.multiplier) for _ in data.fields]
+    sig_block, sigma = prog.sos(deg.sigma)
+    eps_block, eps = prog.scalar()
+    bk = LinPoly.known(b)
+    cond = LinPoly()
+    for v, (_, lv) in enumerate(lam):
+        cond = cond + lv * _condition(bk, data, v, gamma)
+    prog.in_quadratic_module(cond - sigma * bk - eps, deg.condition, data.region, data.ideal)
+    prog.constraints.append(sum(cp.trace(prog.blocks[blk]) for blk, _ in lam) == 1)
+    values, figures = prog.solve(cp.Maximize(prog.blocks[eps_block][0]), solver)
+    mult = {"b": b, "lambda": [lv.value(values) for _, lv in lam], "sigma": sigma.value(values),
+            "eps": float(values[eps_block][0])}
+    return mult, figures
+
+
+def containment_scale(b: Poly, data: SOSData, deg: Degrees, solver: str) -> float:
+    """The largest t in [0, 1] with s_i - t b in the quadratic module of X for every i (so t b >= 0 implies S)."""
+    prog = Program(data.fmap.count, data.reduced)
+    t_block, t = prog.scalar(nonneg=True)
+    for s in data.safe:
+        prog.in_quadratic_module(LinPoly.known(s) - t * LinPoly.known(b), even_up(max(deg.barrier, p_degree(s))),
+                                 data.region, data.ideal)
+    prog.constraints.append(prog.blocks[t_block] <= 1)
+    values, _ = prog.solve(cp.Maximize(prog.blocks[t_block][0]), solver)
+    return float(values[t_block][0])
+
+
+def barrier_step(mult: dict, data: SOSData, deg: Degrees, gamma: float, objective_z: np.ndarray, cap: float,
+                 band: float, keep: float, solver: str) -> tuple[Poly, dict]:
+    """With lambda_v, sigma_0 fixed: b of degree ``deg.barrier`` maximizing mean min(b, cap) over the points."""
+    nvar = data.fmap.count
+    prog = Program(nvar, data.reduced)
+    b = prog.free(deg.barrier, reduced=True)
+    b_block = len(prog.blocks) - 1
+    cond = LinPoly()
+    for v, lv in enumerate(mult["lambda"]):
+        cond = cond + LinPoly.known(lv) * _condition(b, data, v, gamma)
+    eps_fixed = keep * mult["eps"]
+    prog.in_quadratic_module(cond - LinPoly.known(mult["sigma"]) * b - LinPoly.known(p_const(eps_fixed, nvar)),
+                             deg.condition, data.region, data.ideal)
+    for s in data.safe:
+        prog.in_quadratic_module(LinPoly.known(s) - b, even_up(max(deg.barrier, p_degree(s))), data.region, data.ideal)
+    basis = monomials(nvar, deg.barrier, data.reduced)
+    coef = prog.blocks[b_block]
+    phi = _at(objective_z, basis)
+    if mult.get("b") is not None:
+        # Only the points near or inside the current set: far ones would pull b up everywhere instead of growing it.
+        phi = phi[_at(objective_z, list(mult["b"])) @ np.array(list(mult["b"].values())) >= -band]
+    values, figures = prog.solve(cp.Maximize(cp.sum(cp.minimum(phi @ coef, cap)) / len(phi)), solver)
+    return b.value(values), figures
+
+
+# The synthesis --------------------------------------------------------------------------------
+
+class SynthesisError(RuntimeError):
+    """The SOS program found no barrier (no feasible start, or no solver succeeded)."""
+
+
+@dataclass
+class SOSResult:
+    barrier: PolynomialBarrier  # the round's with the largest set (figures["best_round"])
+    history: dict  # per alternation round: objective, eps, fraction of S's grid with b >= 0, seconds
+    figures: dict  # SDP sizes (largest step), solver seconds, total seconds, degrees, where S came from
+    iterates: list  # b of every round (Poly), the start first: larger eps, smaller sets, toward the start
+    fmap: FeatureMap
+    gamma: float
+
+    def barrier_at(self, k: int) -> PolynomialBarrier:
+        """The barrier of round k (0: the start)."""
+        return _as_barrier(self.barrier.system, self.fmap, self.iterates[k], self.gamma)
+
+
+def _as_barrier(system, fmap: FeatureMap, b: Poly, gamma: float) -> PolynomialBarrier:
+    exps = np.array(list(b), dtype=np.int64).reshape(-1, fmap.count)
+    return PolynomialBarrier(system, fmap, exps, np.array(list(b.values()), dtype=np.float64), Alpha(gamma=gamma))
+
+
+def objective_points(system: ControlAffineSystem, data: SOSData, count: int) -> np.ndarray:
+    """A grid of the safe box (cell centres, about ``count`` points), in features."""
+    lo, hi = system.safe_set_bounds()
+    lo, hi = np.maximum(lo, system.lo), np.minimum(hi, system.hi)
+    k = max(2, int(round(count ** (1 / system.n))))
+    axes = [a + (np.arange(k) + 0.5) * (b - a) / k for a, b in zip(lo, hi)]
+    x = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], axis=1)
+    return data.fmap.numpy(x)
+
+
+def _start(system, data, deg, gamma, solver) -> tuple[Poly, dict, dict]:
+    """b_0 = t (1 - V / rho) for the largest rho in a decreasing list whose multiplier step has eps > 0.
+
+    t is the largest scale (<= 1) with b_0 <= s_i on X (``containment_scale``), which the barrier step keeps.
+    """
+    V = lqr_quadratic(system, data)
+    nvar = data.fmap.count
+    for rho in (1.0, 0.3, 0.1, 0.03, 0.01, 0.003, 0.001):
+        b0 = p_add(p_const(1.0, nvar), p_scale(V, -1.0 / rho))
+        try:
+            t = containment_scale(b0, data, deg, solver)
+            if t <= 1e-9:
+                continue
+            b0 = p_scale(b0, t)
+            mult, figures = multiplier_step(b0, data, deg, gamma, solver)
+        except RuntimeError:
+            continue
+        if mult["eps"] > 1e-7:
+            return b0, mult, {**figures, "rho": rho}
+    raise SynthesisError(f"SOS found no feasible start on '{system.name}' (LQR level sets down to rho = 0.001)")
+
+
+def synthesize(system: ControlAffineSystem, config: SOSConfig | None = None, say=None) -> SOSResult:
+    """Alternate the multiplier and barrier steps from the LQR start; return the last barrier that passed both."""
+    config = config or SOSConfig()
+    t0 = time.perf_counter()
+    data = sos_data(system, config.inset)
+    deg = Degrees.of(data, config.degree, config.multiplier_degree)
+    points = objective_points(system, data, config.points)
+    b, mult, figures = _start(system, data, deg, config.gamma, config.solver)
+    solver_seconds = figures["solve_seconds"]
+    sizes = {k: figures[k] for k in ("psd_blocks", "largest_block", "scalar_unknowns", "equalities")}
+    history: dict = {"objective": [], "eps": [], "fraction_of_S": [], "seconds": []}
+    iterates = [b]
+    best = None
+    for it in range(config.iterations):
+        try:
+            b_new, fig_b = barrier_step(mult, data, deg, config.gamma, points, config.cap, config.band,
+                                         config.keep, config.solver)
+            mult_new, fig_m = multiplier_step(b_new, data, deg, config.gamma, config.solver)
+        except RuntimeError as exc:
+            if say is not None:
+                say(f"sos round {it + 1}: {exc}; the last barrier stands")
+            break  # the last pair that solved stands
+        solver_seconds += fig_b["solve_seconds"] + fig_m["solve_seconds"]
+        for key in sizes:
+            sizes[key] = max(sizes[key], fig_b[key], fig_m[key])
+        if mult_new["eps"] <= 1e-9:
+            break
+        vals = _at(points, list(b_new)) @ np.array(list(b_new.values()))
+        objective = float(np.mean(np.minimum(vals, config.cap)))
+        history["objective"].append(objective)
+        history["eps"].append(mult_new["eps"])
+        history["fraction_of_S"].append(float(np.mean(vals >= 0)))
+        history["seconds"].append(time.perf_counter() - t0)
+        if say is not None:
+            say(f"sos round {it + 1} ({fig_b['solver']} {fig_b['solve_seconds']:.2f} s, {fig_m['solve_seconds']:.2f} s): objective {objective:.5f}, eps {mult_new['eps']:.3g}, "
+                f"{100 * history['fraction_of_S'][-1]:.1f}% of S's grid in {{b >= 0}}")
+        b, mult, best = b_new, mult_new, objective
+        iterates.append(b)
+        frac = history["fraction_of_S"]
+        if len(frac) > 3 and frac[-1] - frac[-4] < config.tolerance:
+            break  # the set grew by less than ``tolerance`` of S's grid in three rounds
+    if best is None and config.iterations > 0:
+        raise SynthesisError(f"the SOS barrier step failed from the start on '{system.name}'")
+    # The surrogate objective can still rise while the set shrinks: the round with the largest set is the result.
+    best_round = int(np.argmax(history["fraction_of_S"])) + 1 if history["fraction_of_S"] else 0
+    barrier = _as_barrier(system, data.fmap, iterates[best_round], config.gamma)
+    figures = {**sizes, "solver_seconds": solver_seconds, "seconds": time.perf_counter() - t0,
+               "degree": deg.barrier, "multiplier_degree": deg.multiplier, "condition_degree": deg.condition,
+               "safe_set_from": data.safe_from, "start_rho": figures["rho"], "rounds": len(history["objective"]),
+               "best_round": best_round}
+    return SOSResult(barrier, history, figures, iterates, data.fmap, config.gamma)

@@ -1,0 +1,125 @@
+"""SOS synthesis (learner/sos.py): a case with a closed-form answer, refusal of non-polynomial systems, and the
+prover deciding (certifying the synthesized barrier, refuting a perturbed one)."""
+
+from __future__ import annotations
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from certify.containment import prove_inside_safe_set
+from certify.edge import prove_edge
+from certify.prove import prove
+from certify.run import CertifyOptions, certify_barrier
+from learner.sos import SOSConfig, sos_data, synthesize
+from pcbf_verify.app import train_cmd
+from pcbf_verify.errors import InputError
+from pcbf_verify.polynomial import PolynomialBarrier
+from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope, box_constraints, soft_min
+
+LAMBDA, U_MAX = 1.0, 1.0  # x' = LAMBDA x + u, |u| <= U_MAX: the viability kernel of S is |x| <= U_MAX / LAMBDA
+
+
+def unstable_scalar() -> ControlAffineSystem:
+    """x' = x + u, |u| <= 1, S = [-2, 2] inside X = [-3, 3].
+
+    Closed form: for |x| > 1 every input lets |x| grow, for |x| <= 1 u = -x holds it, so the kernel (the
+    largest control-invariant subset of S, and the largest invariant interval = ellipse in 1-D) is [-1, 1].
+    """
+    x = ca.SX.sym("x", 1)
+    return ControlAffineSystem(
+        name="unstable_scalar", x=x, f=LAMBDA * x, g=ca.DM([[1.0]]) + 0 * x,
+        h=soft_min(box_constraints(x, [-2.0], [2.0], [0]), 20.0),
+        state_lo=(-3.0,), state_hi=(3.0,), inputs=InputPolytope.box([-U_MAX], [U_MAX]),
+        state_names=("x",), input_names=("u",), safe_box=((-2.0,), (2.0,)),
+        reference="tests.learner.test_sos:unstable_scalar",
+    )
+
+
+def tanh_system() -> ControlAffineSystem:
+    """A system whose drift is not polynomial (tanh)."""
+    x = ca.SX.sym("x", 2)
+    return ControlAffineSystem(
+        name="tanh_system", x=x, f=ca.vertcat(x[1], ca.tanh(x[0])), g=ca.vertcat(0, 1),
+        h=soft_min(box_constraints(x, [-1.0, -1.0], [1.0, 1.0], [0, 1]), 20.0),
+        state_lo=(-2.0, -2.0), state_hi=(2.0, 2.0), inputs=InputPolytope.box([-1.0], [1.0]),
+        state_names=("a", "b"), input_names=("u",), safe_box=((-1.0, -1.0), (1.0, 1.0)),
+        reference="tests.learner.test_sos:tanh_system",
+    )
+
+
+def _zero_set(barrier: PolynomialBarrier) -> tuple[float, float]:
+    """The interval {b >= 0} of a 1-D barrier, from a fine grid of X (spacing 1e-4)."""
+    x = np.linspace(-3, 3, 60001)[:, None]
+    inside = x[barrier.h(x) >= 0, 0]
+    return float(inside.min()), float(inside.max())
+
+
+@pytest.fixture(scope="module")
+def scalar_result():
+    return synthesize(unstable_scalar(), SOSConfig(degree=2, iterations=30))
+
+
+def test_sos_finds_the_closed_form_kernel(scalar_result):
+    lo, hi = _zero_set(scalar_result.barrier)
+    kernel = U_MAX / LAMBDA
+    # Never beyond the kernel (up to the grid spacing), and the alternation grows it close to the kernel.
+    assert -kernel - 1e-4 <= lo and hi <= kernel + 1e-4
+    assert hi - lo >= 2 * 0.95 * kernel
+    assert scalar_result.figures["largest_block"] >= 2 and scalar_result.figures["solver_seconds"] > 0
+    assert scalar_result.history["fraction_of_S"][-1] > scalar_result.history["fraction_of_S"][0]
+
+
+def test_the_prover_certifies_the_sos_barrier(scalar_result):
+    barrier = scalar_result.barrier
+    assert prove(barrier, max_seconds=20.0).status == "passed"
+    assert prove_edge(barrier).status == "passed"
+    assert prove_inside_safe_set(barrier, max_seconds=20.0).status == "passed"
+
+
+def test_the_prover_refutes_a_perturbed_polynomial(scalar_result):
+    b = scalar_result.barrier
+    # Raise the constant term: {b >= 0} now reaches past |x| = 1, where no input keeps the state.
+    exps, coefs = b.exponents.copy(), b.coefficients.copy()
+    const = np.flatnonzero(exps.sum(axis=1) == 0)
+    coefs[const] += 0.5 * abs(coefs[const])
+    bad = PolynomialBarrier(b.system, b.fmap, exps, coefs, b.alpha)
+    assert _zero_set(bad)[1] > 1.05
+    cert = certify_barrier(bad, CertifyOptions(grid=400, starts=5, proof_max_seconds=10.0))
+    assert cert.verdict == "refuted" and cert.exit_code == 1
+    for ce in cert.counterexamples:
+        # Independent truth: outside the kernel |x| > 1 (where every input lets |x| grow), and the
+        # condition recomputed from the stored monomials by central differences is below 0.
+        x = ce.x[0]
+        assert abs(x) > U_MAX / LAMBDA
+        db = (bad.h(np.array([[x + 1e-6]]))[0] - bad.h(np.array([[x - 1e-6]]))[0]) / 2e-6
+        c = max(db * (LAMBDA * x + u) for u in (-U_MAX, U_MAX)) + bad.alpha.gamma * bad.h(np.array([[x]]))[0]
+        assert c < 0
+
+
+def test_the_containment_proof_fails_on_a_set_leaving_s():
+    system = unstable_scalar()
+    data = sos_data(system, 0.0)
+    # b = 1 - (x/2.5)^2: {b >= 0} = [-2.5, 2.5] leaves S = [-2, 2]
+    bar = PolynomialBarrier(system, data.fmap, [[0], [2]], [1.0, -(3.0 / 2.5) ** 2])
+    check = prove_inside_safe_set(bar, max_seconds=10.0)
+    assert check.status == "failed"
+    w = check.figures["witness"]
+    assert abs(w["x"][0]) > 2.0 and w["h_theta"] >= 0 and w["h"] < 0
+
+
+def test_non_polynomial_systems_are_refused_naming_the_operation():
+    with pytest.raises(InputError, match="tanh"):
+        sos_data(tanh_system(), 0.01)
+    # The catalog's h is a soft-min (exp, log): refused only where no safe box says what S is.
+    from pcbf_verify.systems import get_system
+
+    data = sos_data(get_system("inverted_pendulum"), 0.01)
+    assert data.safe_from == "safe box" and data.fmap.trig == (True, False) and len(data.ideal) == 1
+
+
+def test_pcbf_train_sos_refuses_a_non_polynomial_system_with_one_line(tmp_path, capsys):
+    code = train_cmd.main(["tests.learner.test_sos:tanh_system", "--method", "sos", "-o", str(tmp_path / "m.pt")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "tanh" in err[0]
+    assert not (tmp_path / "m.pt").exists()
