@@ -21,7 +21,7 @@ import torch
 import pcbf_verify
 from certify.export import Barrier
 from certify.results import CheckResult, Counterexample
-from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for
+from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for, statistical_section
 from pcbf_verify.errors import InputError
 from pcbf_verify.jsonsafe import json_safe
 
@@ -217,23 +217,8 @@ class Certification:
         # The bound exists only when no sample violated; otherwise there is nothing to state.
         if stat is None or stat.status != "passed" or stat.figures.get("violation_bound") is None:
             return None
-        f = stat.figures
-        n, beta, eps = int(f["samples"]), float(f["beta"]), float(f["violation_bound"])
-        distribution = f.get("distribution") or "uniform on C, by rejection from a box that contains C"
-        return {
-            "samples": n,
-            "beta": beta,
-            "violation_bound": eps,
-            "epsilon": eps,
-            "confidence": 1.0 - beta,
-            "requested_epsilon": None if self.options.epsilon is None else float(self.options.epsilon),
-            "distribution": distribution,
-            "sample_box": f.get("sample_box"),
-            "draws": f.get("drawn"),
-            "statement": (f"With confidence 1 - beta = 1 - {beta:g} over the {n} samples ({distribution}): "
-                          f"P[c(x) < m] <= eps = ln(1/beta)/N = {eps:.4g} for x drawn from that distribution. "
-                          "This bounds the violating fraction of C; it is not a proof for every point."),
-        }
+        # The PAC statement of DESIGN.md, and the boundary sample's own statement beside it (certify.statistical).
+        return statistical_section(stat.figures, self.options.epsilon)
 
 
 def kernel_description(options: CertifyOptions, system) -> dict:
