@@ -1,0 +1,40 @@
+"""pcbf-train --method sos --rounds R and pcbf-certify on the polynomial model file it writes (end to end, in process)."""
+
+from __future__ import annotations
+
+import json
+
+import torch
+
+from pcbf_verify.app import train_cmd
+from pcbf_verify.app.certify_cmd import certify_main
+
+SYSTEM = "tests.learner.test_sos:unstable_scalar"  # x' = x + u, |u| <= 1, S = [-2, 2]: kernel [-1, 1]
+FAST = ["--grid", "400", "--starts", "5", "--proof-seconds", "20"]
+
+
+def test_sos_loop_then_pcbf_certify(tmp_path, capsys):
+    model = tmp_path / "sos.pt"
+    code = train_cmd.main([SYSTEM, "--method", "sos", "--degree", "2", "--rounds", "2", "-o", str(model), "--quiet"])
+    out = capsys.readouterr().out
+    assert code == 0 and "certified (sound)" in out
+    training = torch.load(model, weights_only=True)["training"]
+    assert training["method"] == "sos" and training["tries"][-1]["certified"] is True
+    code = certify_main([str(model), "--system", SYSTEM, "--out", str(tmp_path / "report"), "--quiet", *FAST])
+    assert code == 0
+    cert = json.loads((tmp_path / "report" / "certificate.json").read_text())
+    assert cert["model"]["kind"] == "polynomial" and cert["verdict"] == "certified" and cert["level"] == "sound"
+    assert {c["name"]: c["status"] for c in cert["checks"]}["containment"] == "passed"
+
+
+def test_pcbf_certify_refuses_a_hostile_polynomial_file_in_one_line(tmp_path, capsys):
+    model = tmp_path / "sos.pt"
+    assert train_cmd.main([SYSTEM, "--method", "sos", "--degree", "2", "-o", str(model), "--quiet"]) == 0
+    payload = torch.load(model, weights_only=True)
+    payload["polynomial"]["coefficients"][0] = float("inf")
+    torch.save(payload, tmp_path / "bad.pt")
+    capsys.readouterr()
+    assert certify_main([str(tmp_path / "bad.pt"), "--system", SYSTEM, "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "non-finite" in err[0]
+    assert not (tmp_path / "r").exists()
