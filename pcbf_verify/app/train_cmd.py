@@ -8,10 +8,12 @@ from pathlib import Path
 
 import torch
 
+from learner.sos import SOSConfig, SynthesisError
 from learner.train import TrainConfig, Trainer
 from pcbf_verify.app.common import ArgumentParser, add_kernel_arguments, int_at_least, kernel_from_args, run_guarded
 from pcbf_verify.app.loop import LoopConfig, run_loop
 from pcbf_verify.app.progress import make_progress
+from pcbf_verify.app.sos_loop import run_sos
 from pcbf_verify.checkpoint import save_model
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems import get_system
@@ -81,7 +83,9 @@ def build_parser():
     p.add_argument("system", help="catalog name (double_integrator, inverted_pendulum, pendulum_lqr, quadrotor) or package.module:function")
     p.add_argument("-o", "--output", required=True, help="model file to write")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE", help="system parameter (repeatable)")
-    p.add_argument("--method", choices=["pareto", "linear"], default=d.method)
+    p.add_argument("--method", choices=["pareto", "linear", "sos"], default=d.method,
+                   help="pareto or linear: a neural PCBF; sos: a polynomial barrier by SOS programming (polynomial f, g)")
+    p.add_argument("--degree", type=_sos_degree, default=SOSConfig().degree, help="--method sos: degree of b (even)")
     p.add_argument("--sampling", choices=["inside", "boundary"], default=d.sampling)
     p.add_argument("--volume-domain", choices=["S", "C"], default=d.volume_domain, help="where L_vol is sampled")
     p.add_argument("--seed", type=_seed, default=d.seed)
@@ -111,6 +115,43 @@ def build_parser():
     add_kernel_arguments(p)  # the loop's per-round coverage (--rounds)
     p.add_argument("--quiet", action="store_true", help="no progress bar, no per-round lines")
     return p
+
+
+def _sos_degree(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an even integer, got {text!r}") from None
+    if value < 2 or value > 16 or value % 2:
+        raise argparse.ArgumentTypeError(f"must be an even integer in 2..16, got {text}")
+    return value
+
+
+def _run_sos(args, system, output: Path) -> int:
+    """pcbf-train --method sos: synthesize; with --rounds, the certifier's checks decide (exit 0 certified, 1 not)."""
+    try:
+        config = SOSConfig(degree=args.degree, gamma=args.gamma)
+    except ValueError as exc:
+        raise InputError(str(exc)) from None
+    if args.resume:
+        raise InputError("--resume applies to the neural learn-verify loop, not to --method sos")
+    kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet) if args.rounds > 0 else None
+    try:
+        result = run_sos(system, config, output, rounds=args.rounds, seed=args.seed, kernel=kernel,
+                         seconds=args.loop_seconds, verbose=not args.quiet)
+    except SynthesisError as exc:
+        print(f"pcbf-train: {exc}", flush=True)
+        return 1
+    if args.rounds > 0:
+        print(result.summary_line(), flush=True)
+        return 0 if result.certified else 1
+    fig = result.synthesis.figures
+    frac = result.synthesis.history["fraction_of_S"]
+    print(f"pcbf-train: {system.name} sos degree {config.degree}: {fig['rounds']} alternation rounds in "
+          f"{result.seconds:.1f} s (solver {fig['solver_seconds']:.1f} s, largest Gram block {fig['largest_block']}), "
+          f"{{b >= 0}} holds {100 * (frac[fig['best_round'] - 1] if frac else 0.0):.1f}% of S's grid -> {output} (not certified: "
+          "run pcbf-certify)", flush=True)
+    return 0
 
 
 def _cap(text: str) -> float | None:
@@ -168,12 +209,14 @@ def _config_from_args(args):
 def run(argv=None) -> int:
 
     args = build_parser().parse_args(argv)
-    config = _config_from_args(args)
+    config = None if args.method == "sos" else _config_from_args(args)
     _limit_torch_threads()
     system = get_system(args.system, dict(args.param))
     output = Path(args.output)
     if output.exists() and output.is_dir():
         raise InputError(f"{output}: is a directory")
+    if args.method == "sos":
+        return _run_sos(args, system, output)
     if args.rounds > 0 or args.resume:
 
         loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds)
