@@ -196,12 +196,11 @@ def _boundary(barrier: Barrier, samples: int, beta: float, seed: int, fields: di
     return figures
 
 
-def _nlp(barrier: Barrier, main: dict, near: dict, margin: float, seed: int, config: StatisticalConfig):
-    """IPOPT from the worst samples of both samples (spread apart): figures and counterexamples."""
+def nlp_from_worst(barrier: Barrier, worst_x: np.ndarray, worst_c: np.ndarray, margin: float, seed: int,
+                   config: StatisticalConfig):
+    """IPOPT from the ``config.nlp_starts`` worst samples, spread apart: (figures, counterexamples)."""
     lo, hi = barrier.system.lo, barrier.system.hi
-    cand_x = np.concatenate([main["worst_x"], near.get("worst_x", np.zeros((0, barrier.system.n)))])
-    cand_c = np.concatenate([main["worst_c"], near.get("worst_c", np.zeros(0))])
-    starts = spread_worst(cand_x, cand_c, int(config.nlp_starts), (hi - lo) / 50.0)
+    starts = spread_worst(worst_x, worst_c, int(config.nlp_starts), (hi - lo) / 50.0)
     if len(starts) == 0:
         return {"starts": 0}, []
     return nlp_from_points(barrier, starts, margin, seed, config.session)
@@ -238,8 +237,10 @@ def statistical_check(
     if len(near.get("bad", [])):
         counterexamples += recheck(barrier, near["bad"], margin, "boundary-sampling")
     nlp_figures: dict = {"starts": 0}
-    if config.nlp_starts and not counterexamples and not len(bad):
-        nlp_figures, nlp_cex = _nlp(barrier, main, near, margin, seed, config)
+    worst_x = np.concatenate([main["worst_x"], near.get("worst_x", np.zeros((0, barrier.system.n)))])
+    worst_c = np.concatenate([main["worst_c"], near.get("worst_c", np.zeros(0))])
+    if config.nlp_starts and not counterexamples and not len(bad):  # a sample already refutes: no search needed
+        nlp_figures, nlp_cex = nlp_from_worst(barrier, worst_x, worst_c, margin, seed, config)
         counterexamples += nlp_cex
     figures = _figures(main, samples, max_draws, beta, margin, lo, hi)
     figures["nlp"] = nlp_figures
@@ -248,7 +249,9 @@ def statistical_check(
     figures["execution"] = {"tasks": main["tasks"], "where": config.session.description if config.session else "in-process"}
     status, summary = _status(figures, bool(counterexamples), figures["epsilon"] is not None
                               and figures["epsilon"] < 1.0 and main["accepted"] >= MIN_SAMPLES)
-    return CheckResult("statistical", status, summary, time.perf_counter() - t0, figures, counterexamples[:100])
+    artifacts = {"worst_x": worst_x, "worst_c": worst_c}  # the worst samples of both (never serialized)
+    return CheckResult("statistical", status, summary, time.perf_counter() - t0, figures, counterexamples[:100],
+                       artifacts)
 
 
 def _figures(main: dict, samples: int, max_draws: int, beta: float, margin: float, lo, hi) -> dict:
