@@ -123,3 +123,17 @@ def test_pcbf_train_sos_refuses_a_non_polynomial_system_with_one_line(tmp_path, 
     err = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(err) == 1 and "tanh" in err[0]
     assert not (tmp_path / "m.pt").exists()
+
+
+def test_the_filters_run_on_a_polynomial_barrier():
+    from pcbf_verify.filters.study import closed_loop_study
+    from pcbf_verify.systems import get_system
+
+    system = get_system("double_integrator")
+    barrier = synthesize(system, SOSConfig(degree=2, iterations=2)).barrier
+    entry, runs = closed_loop_study(barrier, count=4, t_final=2.0, predictive=False)
+    qp = [row for row in entry["rows"] if row["filter"] == "cbf_qp"]
+    assert qp and entry["passed"] is True and all(row["left_C"] == 0 and row["left_S"] == 0 for row in qp)
+    # Independent of the filter's own account: every simulated state of the CBF-QP runs is in the kernel.
+    states = np.concatenate([r.x.reshape(-1, 2) for r in runs if r.name.startswith("cbf_qp")])
+    assert system.in_kernel(states).all()
