@@ -3,15 +3,19 @@
 from __future__ import annotations
 
 import argparse
+import functools
 import time
 from pathlib import Path
 
 import torch
 
+from certify.cluster import open_session
+from certify.distributed import cluster_checks
 from learner.sos import SOSConfig, SynthesisError
 from learner.train import TrainConfig, Trainer
+from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
 from pcbf_verify.app.common import ArgumentParser, add_kernel_arguments, int_at_least, kernel_from_args, run_guarded
-from pcbf_verify.app.loop import LoopConfig, run_loop
+from pcbf_verify.app.loop import LoopConfig, round_checks, run_loop
 from pcbf_verify.app.progress import make_progress
 from pcbf_verify.app.sos_loop import run_sos
 from pcbf_verify.checkpoint import save_model
@@ -113,6 +117,9 @@ def build_parser():
     p.add_argument("--loop-seconds", type=_finite_float, default=None, help="time budget of the loop")
     p.add_argument("--resume", action="store_true", help="continue the loop from the model file's last saved round")
     add_kernel_arguments(p)  # the loop's per-round coverage (--rounds)
+    # Only the loop's checks are coarse tasks: training is one sequence of small gradient steps (no task to hand out).
+    add_cluster_arguments(p, "the learn-verify loop's grid chunks, NLP starts and proof subtrees (with --rounds; training "
+                          "itself stays in this process: its gradient steps are sequential)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no per-round lines")
     return p
 
@@ -215,17 +222,27 @@ def run(argv=None) -> int:
     output = Path(args.output)
     if output.exists() and output.is_dir():
         raise InputError(f"{output}: is a directory")
+    spec = cluster_spec(args)  # --workers 0, both flags or a malformed address: one line, before any training
     if args.method == "sos":
+        if spec is not None:
+            raise InputError("--workers and --scheduler apply to the neural learn-verify loop, not to --method sos "
+                             "(its synthesis is one convex program)")
         return _run_sos(args, system, output)
     if args.rounds > 0 or args.resume:
 
         loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds)
         kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet)
-        result = run_loop(system, config, loop, output, resume=args.resume, verbose=not args.quiet, kernel=kernel)
+        with open_session(spec) as session:  # None without --workers/--scheduler: the checks run here
+            checks = functools.partial(round_checks, kernel=kernel, run=cluster_checks(session))
+            result = run_loop(system, config, loop, output, resume=args.resume, verbose=not args.quiet, kernel=kernel,
+                              checks=checks)
         print(result.summary_line(), flush=True)
         return 0 if result.certified else 1
     if args.kernel is not None or args.kernel_grid is not None or args.kernel_cache is not None:
         raise InputError("--kernel, --kernel-grid and --kernel-cache apply to the learn-verify loop: add --rounds N")
+    if spec is not None:
+        raise InputError("--workers and --scheduler apply to the learn-verify loop's checks: add --rounds N "
+                         "(training alone runs in this process)")
     start = time.perf_counter()
     trainer = Trainer(system, config)
     if args.quiet:

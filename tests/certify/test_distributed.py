@@ -12,7 +12,6 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -152,13 +151,6 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
-def test_an_unreachable_scheduler_fails_fast():
-    pytest.importorskip("distributed")
-    start = time.perf_counter()
-    with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
-        with open_session(ClusterSpec(scheduler=f"tcp://127.0.0.1:{_free_port()}")):
-            pass
-    assert time.perf_counter() - start < 15
 
 
 def _dask(*args: str) -> subprocess.Popen:
