@@ -123,6 +123,13 @@ def _statistical_paragraphs(doc: Doc, cert: dict) -> None:
     else:
         segs += [T("The certificate holds no statistical record.")]
     doc.para(*segs)
+    near = stat.get("boundary") if stat else None
+    if near:  # the second sample, on the boundary of C (certify.statistical: its own distribution and bound)
+        doc.para(T("A second, independent sample of "), N(near.get("samples")),
+                 T(" points on the boundary of C ("), C(str(near.get("distribution", ""))), T("): with confidence 1 − "),
+                 BETA, T(", a point drawn from that boundary distribution violates the condition with probability at "
+                         "most "), N(near.get("violation_bound")), T(" (ln(1/"), BETA,
+                 T(")/N_B). Both statements hold together with confidence 1 − 2"), BETA, T(" (union bound)."))
     doc.para(*_proof_segments(cert))
 
 

@@ -247,3 +247,16 @@ def test_each_run_sentence_follows_its_own_row(key):
     cells = run_cells(section(md, "Closed loop under safety filters"), "predictive/push-out")
     expected = ("0/3", "2/3") if key == "left_C" else ("3/3", "0/3")
     assert (cells["left C"], cells["left S"]) == expected
+
+
+def test_statistical_verdict_states_the_boundary_sample_beside_the_first():
+    """The second sample on dC (certify.statistical, key ``boundary``) gets its own sentence, in both formats."""
+    cert = base_certificate()
+    near = {"samples": 1000, "beta": 1e-6, "violation_bound": 0.0138, "bisection_steps": 32,
+            "distribution": "D_B: points on dC, ... keeping the end with h_theta >= 0", "statement": "..."}
+    cert.update(level="statistical", statistical={"samples": 10000, "beta": 1e-6, "violation_bound": 1.38e-3,
+                                                  "boundary": near})
+    md, tex = render(cert)
+    assert "A second, independent sample of 1000 points on the boundary of C" in md
+    assert "keeping the end with h_theta >= 0" in md and "union bound" in md
+    assert "union bound" in tex
