@@ -36,7 +36,8 @@ from pcbf_verify.errors import InputError
 CONNECT_SECONDS = 5.0  # an unreachable scheduler is an input error after this long, not a hang
 WORKER_WAIT_SECONDS = 20.0  # a reachable scheduler with no worker: an input error after this long
 ADDRESS = re.compile(r"^(tcp|tls|ucx|ws|wss)://(\[[0-9A-Fa-f:.]+\]|[A-Za-z0-9][A-Za-z0-9.\-_]*):(\d{1,5})$")
-_BARRIERS: dict[str, Any] = {}  # per worker process: sha256 of the bytes -> barrier
+MAX_CACHED_BARRIERS = 4
+_BARRIERS: dict[str, Any] = {}  # per worker process: sha256 of the bytes -> barrier (insertion order)
 
 
 def check_address(address: str) -> str:
@@ -87,6 +88,8 @@ def barrier_from_bytes(data: bytes):
     """The barrier of ``pack_barrier``'s bytes, unpickled once per process."""
     key = hashlib.sha256(data).hexdigest()
     if key not in _BARRIERS:
+        while len(_BARRIERS) >= MAX_CACHED_BARRIERS:  # a long-lived worker serves many runs: keep the latest few
+            _BARRIERS.pop(next(iter(_BARRIERS)))
         with ca.global_unpickle_context():
             _BARRIERS[key] = pickle.loads(data)  # bytes this run packed itself, never a file from outside
     return _BARRIERS[key]
