@@ -69,7 +69,7 @@ def run_one(system: str, seed: int, rounds: int, folder: Path) -> dict:
         "leak": best.get("leak"),
         "area_C": best.get("area_C"),
         "proof": best.get("proof"),
-        "proof_seconds": None,
+        "proof_seconds": best.get("proof_seconds") if certified else None,
         "round_seconds": [round(r.get("seconds", 0.0), 1) for r in rounds_done],
         "collapses": history.get("collapses", []),
         "restarts": history.get("restarts", []),
@@ -112,8 +112,8 @@ def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str
         "form where the system has one, else the HJ kernel (`--kernel hj`, 41³ grid, see docs/training.md for how it",
         "was computed and its convergence).",
         "",
-        "| system | seed | verdict | certified in | coverage | leak vol(C \\ K) | rounds | time | collapses / restarts |",
-        "|---|---|---|---|---|---|---|---|---|",
+        "| system | seed | verdict | certified in | coverage | leak vol(C \\ K) | rounds | time | proof | collapses / restarts |",
+        "|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         verdict = "certified (sound)" if r.get("certified") else f"not certified (exit {r.get('exit_code')})"
@@ -122,8 +122,9 @@ def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str
             where = f"round {r['certified_round']}" + (f" ({r['certified_kind']})" if r.get("certified_kind") != "round" else "")
         events = f"{len(r.get('collapses') or [])} / {len(r.get('restarts') or [])}"
         leak = "—" if r.get("leak") is None else f"{r['leak']:.3f}"
+        proof = "—" if r.get("proof_seconds") is None else f"{r['proof_seconds']:.1f} s"
         lines.append(f"| {r['system']} | {r['seed']} | {verdict} | {where} | {_pct(r.get('coverage'))} | {leak} "
-                     f"| {r.get('rounds', '—')} | {r['seconds']:.0f} s | {events} |")
+                     f"| {r.get('rounds', '—')} | {r['seconds']:.0f} s | {proof} | {events} |")
     lines += ["", "| system | certified | coverage min | coverage median | time min / median / max |", "|---|---|---|---|---|"]
     for s in summary:
         cmin = "—" if s["coverage_min"] is None else f"{s['coverage_min']:.2f} %"

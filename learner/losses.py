@@ -8,7 +8,8 @@ from pcbf_verify.barrier import NeuralBarrier
 
 
 def volume_loss(
-    barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor | None = None, clamp: float | None = None, leak: float = 0.01
+    barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor | None = None, clamp: float | None = None, leak: float = 0.01,
+    units: str = "delta",
 ):
     """L_vol = mean delta_theta(x_i); with ``clamp``, mean of min(delta, h + clamp) + leak * max(0, delta - h - clamp).
 
@@ -18,6 +19,12 @@ def volume_loss(
     empty with delta > h + clamp everywhere gets no gradient at all and never grows
     back (measured: boundary sampling on the double integrator ended with C empty).
     """
+    if units == "network":
+        m = barrier.network(x).abs()
+        if clamp is not None and h is not None:
+            cap = torch.sqrt(torch.clamp(h + clamp, min=0.0))
+            m = torch.minimum(m, cap) + leak * torch.relu(m - cap)
+        return m.mean()
     delta = barrier.delta(x)
     if clamp is not None and h is not None:
         cap = h + clamp

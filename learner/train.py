@@ -24,6 +24,8 @@ from pcbf_verify.systems.base import ControlAffineSystem
 METHODS = ("pareto", "linear")
 SAMPLINGS = ("inside", "boundary")
 VOLUME_DOMAINS = ("S", "C")
+FEASIBILITY_PER = ("S", "C")
+VOLUME_UNITS = ("delta", "network")
 
 
 @dataclass(frozen=True)
@@ -38,6 +40,8 @@ class TrainConfig:
     volume_domain: str = "S"  # where L_vol is sampled: all of S (penalizes shrinking C) or C only (the source)
     volume_clamp: float | None = 0.05  # on S: charge min(delta, h + clamp) (None: plain mean delta)
     volume_leak: float = 0.01  # ... plus this times what delta exceeds h + clamp by (a gradient that regrows an empty C)
+    volume_units: str = "delta"  # L_vol charges delta = MLP^2 ("delta") or |MLP| ("network", the exit term's units)
+    feasibility_per: str = "S"  # L_feas per sample of S (zero outside C) or per sample of C (the source); see losses()
     iterations: int = 1500
     init_iterations: int = 300  # linear-combination initialization (the source's first phase)
     final_iterations: int = 100  # feasibility-first finish: ends on the feasible side
@@ -64,7 +68,7 @@ class TrainConfig:
     eps_width: float = 0.2  # eps_lb = (1 - eps_width) * eps_ub when adapting
     violation_tolerance: float = 0.001  # the fraction of violating samples eps adaptation aims at
     eps_cap: float | None = 1.5  # eps_ub never grows above this times its first value (None: unbounded)
-    collapse_steps: int = 50  # C holding under collapse_fraction of S's samples this many steps running is a collapse ...
+    collapse_steps: int = 25  # C holding under collapse_fraction of S's samples this many steps running is a collapse ...
     collapse_fraction: float = 0.05  # ... (before: only an exactly empty C counted) ...
     collapse_restarts: int = 2  # ... and restarts training from a fresh network, at most this often,
     restart_lr_factor: float = 0.3  # with the learning rate times this
@@ -82,6 +86,10 @@ class TrainConfig:
             raise ValueError(f"sampling must be one of {SAMPLINGS}")
         if self.volume_domain not in VOLUME_DOMAINS:
             raise ValueError(f"volume_domain must be one of {VOLUME_DOMAINS}")
+        if self.volume_units not in VOLUME_UNITS:
+            raise ValueError(f"volume_units must be one of {VOLUME_UNITS}")
+        if self.feasibility_per not in FEASIBILITY_PER:
+            raise ValueError(f"feasibility_per must be one of {FEASIBILITY_PER}")
         for name in ("iterations", "samples", "pool_size", "boundary_samples"):
             if getattr(self, name) <= 0:
                 raise ValueError(f"{name} must be positive")
@@ -260,12 +268,20 @@ class Trainer:
             h_theta_s = v_s["h"] - self.barrier.delta(x_s)
         inside = h_theta_s >= 0
         if cfg.volume_domain == "C" and inside.any():
-            loss_vol = volume_loss(self.barrier, x_s[inside])
+            loss_vol = volume_loss(self.barrier, x_s[inside], units=cfg.volume_units)
         else:
-            loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp, cfg.volume_leak)
+            loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp, cfg.volume_leak, cfg.volume_units)
         parts = [feasibility_terms(self.barrier, x, v, self.margin, cfg.band, w) for x, v, w in self._feasibility_batches(x_s, v_s)]
         hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
-        loss_feas = hinge.sum() / max(int(counted.sum()), 1)
+        if cfg.feasibility_per == "S":
+            # Per sample of S: L_feas is an integral over C, as L_vol is one over S, so shrinking C lowers it.
+            # Per sample of C, the violators that remain as C shrinks keep their weight (more: the same
+            # violations over fewer samples), a feedback that emptied the Dubins car's C (seed 0: 33.4 % of
+            # the kernel after a restart; per sample of S: 53.8 %, no restart; docs/training.md).
+            denominator = len(x_s) + int(counted[len(x_s):].sum()) if cfg.sampling == "inside" else int(counted.sum())
+        else:
+            denominator = int(counted.sum())
+        loss_feas = hinge.sum() / max(denominator, 1)
         stats = {
             "volume_fraction": float(inside.double().mean()),
             "violation_fraction": float(((c.detach() < self.margin) & counted).sum() / max(int(counted.sum()), 1)),
@@ -379,13 +395,13 @@ class Trainer:
             feas = f" and lambda_feas {old_feas:.3g} -> {self.lambda_feas:.3g}" if self.lambda_feas != old_feas else ""
             remedy = (f"restart {len(self.history.restarts)} of {cfg.collapse_restarts} from the seed's fresh network with "
                       f"lr {old_lr:.3g} -> {self.lr:.3g}{feas}")
-            self._collapse_event(step, "collapse", fraction, remedy,
+            self.record_event(step, "collapse", fraction, remedy,
                                  f"C held {100 * fraction:.1f} % of S's samples for {cfg.collapse_steps} steps "
                                  f"(below {100 * cfg.collapse_fraction:g} %): {remedy}")
             self._reset_network()
         final = float(np.mean(self._recent)) if self._recent else 1.0
         if final <= cfg.collapse_fraction:
-            self._collapse_event(
+            self.record_event(
                 self.step_count, "unresolved", final, "none left",
                 f"training ended with C holding {100 * final:.1f} % of S's samples after {len(self.history.restarts)} "
                 "restart(s): either the viability kernel of S is that small, or training collapsed. Try a lower --lr "
@@ -421,7 +437,7 @@ class Trainer:
                     return float(np.mean(low))
         return None
 
-    def _collapse_event(self, step: int, kind: str, fraction: float, remedy: str, message: str) -> None:
+    def record_event(self, step: int, kind: str, fraction: float, remedy: str, message: str) -> None:
         """Record a collapse (or shrinking) of C in the history and say it on stderr."""
         self.history.collapses.append({"step": int(step), "kind": kind, "volume_fraction": float(fraction),
                                        "remedy": remedy, "message": message})
@@ -457,9 +473,9 @@ class Trainer:
             old = self.final_volume_weight
             self.final_volume_weight *= cfg.shrink_volume_boost
             remedy = f"fine-tune volume weight {old:.3g} -> {self.final_volume_weight:.3g}"
-            self._collapse_event(self.step_count, "shrink", end, remedy, f"{what}: {remedy}")
+            self.record_event(self.step_count, "shrink", end, remedy, f"{what}: {remedy}")
         else:
-            self._collapse_event(self.step_count, "shrink", end, "none left",
+            self.record_event(self.step_count, "shrink", end, "none left",
                                  f"{what}, and the volume weight was raised three times already. Try more training "
                                  "(--iterations), a lower --lambda-feas, or a larger --hard-exit-weight")
 

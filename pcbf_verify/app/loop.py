@@ -78,6 +78,7 @@ class RoundRecord:
     train_margin: float
     counterexample_points: list = field(default_factory=list)  # up to 50, for the report and the tests
     kind: str = "round"  # "round": the network as trained; "scale s": its output layer times s (see _grow_by_scaling)
+    proof_seconds: float | None = None  # the proof's own time (None: it did not run)
 
 
 @dataclass
@@ -153,6 +154,7 @@ class _LoopRun:
     start: float
     records: list = field(default_factory=list)
     best: dict | None = None
+    checked: dict | None = None  # the weights the last round checked (what the model file holds when none certified)
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.start
@@ -254,6 +256,8 @@ def run_loop(
             break
         if _round(run, index):
             break
+    if run.best is None and run.records:
+        _diagnose_shrinking(run)
     result_barrier = trainer.barrier
     if run.best is not None or run.records:
         result_barrier = load_model(output, system=system).barrier if output.exists() else trainer.barrier
@@ -267,6 +271,7 @@ def _round(run: _LoopRun, index: int) -> bool:
     barrier = trainer.barrier
     record, certified, found, proof = _checked_round(run, barrier, loop, run.config.seed + index, index)
     checked_state = {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()}
+    run.checked = checked_state
     run.best = _kept_best(run.best, record, checked_state)
     if certified and loop.expand_iterations > 0:
         _expand(trainer, loop, run.verbose, index)
@@ -292,6 +297,30 @@ def _round(run: _LoopRun, index: int) -> bool:
             _grow_by_scaling(run)
         return True
     return False
+
+
+def _diagnose_shrinking(run: _LoopRun) -> None:
+    """A loop that ends uncertified with C shrinking round after round says so, in the history and on stderr.
+
+    The fine-tunes fix counterexamples by raising c or by moving C's boundary in; when the network
+    cannot raise c there (measured on the Dubins car: 46-87 counterexamples every round, the area of C
+    falling from 39.8 to 23.1 over six rounds), more rounds only shrink C further.
+    """
+    rounds = [r for r in run.records if r.kind == "round"]
+    if len(rounds) < 2 or not rounds[0].area_C > 0 or rounds[-1].area_C >= run.config.shrink_factor * rounds[0].area_C:
+        return
+    first, last = rounds[0], rounds[-1]
+    counts = [r.counterexamples for r in rounds]
+    message = (f"the loop ended uncertified with C shrinking from area {first.area_C:.3g} to {last.area_C:.3g} over "
+               f"{len(rounds)} rounds while {min(counts)}-{max(counts)} counterexamples were found each round: the "
+               "fine-tunes buy feasibility with volume where the network cannot raise c. More rounds will not help; "
+               "try more --iterations or --samples (the training, not the fine-tunes, must find the barrier's shape), "
+               "a larger --hidden, or a smaller --lambda-feas")
+    trainer = run.trainer
+    fraction = trainer.history.volume_fraction[-1] if trainer.history.volume_fraction else 0.0
+    trainer.record_event(trainer.step_count, "loop_shrink", fraction, "stopped", message)
+    if run.checked is not None:
+        _save(run, run.checked)  # the model file records the event beside the network the last round checked
 
 
 def _kept_best(best: dict | None, record: RoundRecord, state: dict) -> dict | None:
@@ -322,6 +351,7 @@ def _checked_round(run: _LoopRun, barrier, loop: LoopConfig, seed: int, index: i
         train_margin=run.trainer.margin,
         counterexample_points=[list(map(float, c.x)) for c in found[:50]],
         kind=kind,
+        proof_seconds=float(proof.seconds) if proof is not None else None,
     )
     return record, certified, found, proof
 
