@@ -41,7 +41,7 @@ class TrainConfig:
     volume_clamp: float | None = 0.05  # on S: charge min(delta, h + clamp) (None: plain mean delta)
     volume_leak: float = 0.01  # ... plus this times what delta exceeds h + clamp by (a gradient that regrows an empty C)
     volume_units: str = "delta"  # L_vol charges delta = MLP^2 ("delta") or |MLP| ("network", the exit term's units)
-    feasibility_per: str = "S"  # L_feas per sample of S (zero outside C) or per sample of C (the source); see losses()
+    feasibility_per: str = "S"  # L_feas of the linear and Pareto phases per sample of S or of C (the source); see losses()
     iterations: int = 1500
     init_iterations: int = 300  # linear-combination initialization (the source's first phase)
     final_iterations: int = 100  # feasibility-first finish: ends on the feasible side
@@ -261,7 +261,8 @@ class Trainer:
             batches.append((self.hard_x, self.hard_values, cfg.hard_exit_weight))
         return batches
 
-    def losses(self):
+    def losses(self, phase: str = "pareto"):
+        """(L_vol, L_feas, stats) on a fresh subset of the pool and the hard set, for a step of ``phase``."""
         cfg = self.config
         x_s, v_s = self.pool.subset(cfg.samples, self.generator)
         with torch.no_grad():
@@ -273,11 +274,13 @@ class Trainer:
             loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp, cfg.volume_leak, cfg.volume_units)
         parts = [feasibility_terms(self.barrier, x, v, self.margin, cfg.band, w) for x, v, w in self._feasibility_batches(x_s, v_s)]
         hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
-        if cfg.feasibility_per == "S":
-            # Per sample of S: L_feas is an integral over C, as L_vol is one over S, so shrinking C lowers it.
-            # Per sample of C, the violators that remain as C shrinks keep their weight (more: the same
-            # violations over fewer samples), a feedback that emptied the Dubins car's C (seed 0: 33.4 % of
-            # the kernel after a restart; per sample of S: 53.8 %, no restart; docs/training.md).
+        if cfg.feasibility_per == "S" and phase != "feasibility":
+            # Per sample of S where the two losses are traded (linear and Pareto phases): L_feas is an
+            # integral over C, as L_vol is one over S, so shrinking C lowers it. Per sample of C, the
+            # violators that remain as C shrinks keep their weight, a feedback that emptied the Dubins car's
+            # C (seed 0: 33.4 % of the kernel after a restart; per sample of S: 53.8 %, no restart). The
+            # feasibility-first steps put feasibility on C first whatever C's size: per sample of C there
+            # (per sample of S there too, the double integrator's loop certified 96.45 % instead of 97.03 %).
             denominator = len(x_s) + int(counted[len(x_s):].sum()) if cfg.sampling == "inside" else int(counted.sum())
         else:
             denominator = int(counted.sum())
@@ -290,7 +293,7 @@ class Trainer:
 
     def step(self, phase: str) -> dict:
         cfg = self.config
-        loss_vol, loss_feas, stats = self.losses()
+        loss_vol, loss_feas, stats = self.losses(phase)
         self.optimizer.zero_grad()
         lam = float("nan")
         if phase == "linear":

@@ -98,18 +98,20 @@ def test_hard_set_enters_the_feasibility_loss():
 
 
 def test_feasibility_loss_is_per_sample_of_s_so_a_smaller_c_weighs_less():
-    """L_feas per sample of S (the default) is L_feas per sample of C times C's fraction of S's samples."""
+    """L_feas per sample of S (the default) is L_feas per sample of C times C's fraction of S's samples;
+    the feasibility-first steps keep it per sample of C."""
     system = get_system("dubins_car")
     losses = {}
-    for per in ("S", "C"):
+    for per, phase in (("S", "pareto"), ("C", "pareto"), ("S", "feasibility")):
         trainer = Trainer(system, TrainConfig(**SMALL, feasibility_per=per))
         with torch.no_grad():
             trainer.barrier.mlp.layers[-1].bias.fill_(0.5)  # C = {h >= 0.25}: a part of S
-        _, loss_feas, stats = trainer.losses()
-        losses[per] = (float(loss_feas.detach()), stats["volume_fraction"])
-    (per_s, fraction), (per_c, _) = losses["S"], losses["C"]
+        _, loss_feas, stats = trainer.losses(phase)
+        losses[per, phase] = (float(loss_feas.detach()), stats["volume_fraction"])
+    (per_s, fraction), (per_c, _) = losses["S", "pareto"], losses["C", "pareto"]
     assert 0.05 < fraction < 0.95 and per_c > 0
     assert per_s == pytest.approx(per_c * fraction, rel=1e-9)
+    assert losses["S", "feasibility"][0] == pytest.approx(per_c, rel=1e-9)
 
 
 def test_train_cli_writes_a_loadable_model(tmp_path, capsys):
