@@ -41,7 +41,7 @@ class TrainConfig:
     volume_clamp: float | None = 0.05  # on S: charge min(delta, h + clamp) (None: plain mean delta)
     volume_leak: float = 0.01  # ... plus this times what delta exceeds h + clamp by (a gradient that regrows an empty C)
     volume_units: str = "delta"  # L_vol charges delta = MLP^2 ("delta") or |MLP| ("network", the exit term's units)
-    feasibility_per: str = "S"  # L_feas of the linear and Pareto phases per sample of S or of C (the source); see losses()
+    feasibility_per: str = "C"  # L_feas of the linear and Pareto phases per sample of C (the source) or of S; see losses()
     iterations: int = 1500
     init_iterations: int = 300  # linear-combination initialization (the source's first phase)
     final_iterations: int = 100  # feasibility-first finish: ends on the feasible side
@@ -275,12 +275,13 @@ class Trainer:
         parts = [feasibility_terms(self.barrier, x, v, self.margin, cfg.band, w) for x, v, w in self._feasibility_batches(x_s, v_s)]
         hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
         if cfg.feasibility_per == "S" and phase != "feasibility":
-            # Per sample of S where the two losses are traded (linear and Pareto phases): L_feas is an
-            # integral over C, as L_vol is one over S, so shrinking C lowers it. Per sample of C, the
-            # violators that remain as C shrinks keep their weight, a feedback that emptied the Dubins car's
-            # C (seed 0: 33.4 % of the kernel after a restart; per sample of S: 53.8 %, no restart). The
-            # feasibility-first steps put feasibility on C first whatever C's size: per sample of C there
-            # (per sample of S there too, the double integrator's loop certified 96.45 % instead of 97.03 %).
+            # Per sample of S (an option, not the default) where the two losses are traded: L_feas is an
+            # integral over C, as L_vol is one over S, so shrinking C lowers it. Per sample of C the violators
+            # that remain as C shrinks keep their weight, a feedback that emptied the Dubins car's C (seed 0:
+            # 33.4 % of the kernel after a restart; per sample of S: 53.8 %, no restart). But the loop certified
+            # less with it (double integrator seed 0: not certified in 6 rounds, seed 1: 96.84 %; the Dubins
+            # car's loop shrank C to 28.9 %), so the default stays per sample of C; see docs/training.md.
+            # The feasibility-first steps are per sample of C either way (per S there too: 96.45 % on seed 0).
             denominator = len(x_s) + int(counted[len(x_s):].sum()) if cfg.sampling == "inside" else int(counted.sum())
         else:
             denominator = int(counted.sum())

@@ -98,8 +98,8 @@ def test_hard_set_enters_the_feasibility_loss():
 
 
 def test_feasibility_loss_is_per_sample_of_s_so_a_smaller_c_weighs_less():
-    """L_feas per sample of S (the default) is L_feas per sample of C times C's fraction of S's samples;
-    the feasibility-first steps keep it per sample of C."""
+    """L_feas per sample of S (feasibility_per="S") is L_feas per sample of C (the default) times C's fraction of
+    S's samples; the feasibility-first steps keep it per sample of C."""
     system = get_system("dubins_car")
     losses = {}
     for per, phase in (("S", "pareto"), ("C", "pareto"), ("S", "feasibility")):
