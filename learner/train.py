@@ -9,135 +9,21 @@ from __future__ import annotations
 import sys
 import time
 from collections import deque
-from dataclasses import asdict, dataclass, field
 from typing import Callable
 
 import numpy as np
 import torch
 
+from learner.config import FEASIBILITY_PER, METHODS, SAMPLINGS, VOLUME_DOMAINS, VOLUME_UNITS, History, TrainConfig
 from learner.losses import feasibility_terms, volume_loss
 from learner.pareto import REGION_CODES, pareto_direction
 from learner.sampling import SafeSetPool, boundary_points
 from pcbf_verify.barrier import Alpha, NeuralBarrier
 from pcbf_verify.systems.base import ControlAffineSystem
 
-METHODS = ("pareto", "linear")
-SAMPLINGS = ("inside", "boundary")
-VOLUME_DOMAINS = ("S", "C")
-FEASIBILITY_PER = ("S", "C")
-VOLUME_UNITS = ("delta", "network")
-
-
-@dataclass(frozen=True)
-class TrainConfig:
-    """Training settings as configured (frozen); what training adapts (lr, margin) lives on the Trainer.
-
-    The defaults train the 2-D catalog systems without tuning.
-    """
-
-    method: str = "pareto"
-    sampling: str = "inside"
-    volume_domain: str = "S"  # where L_vol is sampled: all of S (penalizes shrinking C) or C only (the source)
-    volume_clamp: float | None = 0.05  # on S: charge min(delta, h + clamp) (None: plain mean delta)
-    volume_leak: float = 0.01  # ... plus this times what delta exceeds h + clamp by (a gradient that regrows an empty C)
-    volume_units: str = "delta"  # L_vol charges delta = MLP^2 ("delta") or |MLP| ("network", the exit term's units)
-    feasibility_per: str = "C"  # L_feas of the linear and Pareto phases per sample of C (the source) or of S; see losses()
-    iterations: int = 1500
-    init_iterations: int = 300  # linear-combination initialization (the source's first phase)
-    final_iterations: int = 100  # feasibility-first finish: ends on the feasible side
-    samples: int = 2048
-    pool_size: int = 200_000
-    boundary_samples: int = 1024
-    hidden: tuple = (32, 32)
-    activation: str = "tanh"
-    gamma: float = 1.0
-    margin: float = 0.005  # training margin m_train > the certified margin, so the proof has slack
-    band: float = 0.0  # the condition is trained on {h_theta >= -band}
-    exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
-    hard_exit_weight: float = 0.2  # the same at the hard set (the loop's counterexamples): fix them by raising c first
-    lr: float = 1e-2
-    init_scale: float = 3.0  # first-layer weights x this at initialization: features sharp enough for C's edge
-    lr_final_factor: float = 0.1  # the learning rate decays linearly to lr * this over the run
-    lambda_feas: float = 10.0
-    lambda_vol: float = 1.0
-    beta: float = 1.0
-    eps_lb: float = 0.0
-    eps_ub: float | None = None  # None: L_vol at the end of initialization, then adapted (no tuning)
-    normalize_gradients: bool = True  # min-norm step on unit gradients: neither loss's scale decides it
-    eps_adapt: float = 0.02  # per log interval: eps grows by this factor while samples violate, shrinks otherwise
-    eps_width: float = 0.2  # eps_lb = (1 - eps_width) * eps_ub when adapting
-    violation_tolerance: float = 0.001  # the fraction of violating samples eps adaptation aims at
-    eps_cap: float | None = 1.5  # eps_ub never grows above this times its first value (None: unbounded)
-    collapse_steps: int = 25  # C holding under collapse_fraction of S's samples this many steps running is a collapse ...
-    collapse_fraction: float = 0.05  # ... (before: only an exactly empty C counted) ...
-    collapse_restarts: int = 2  # ... and restarts training from a fresh network, at most this often,
-    restart_lr_factor: float = 0.3  # with the learning rate times this
-    restart_feas_factor: float = 0.1  # and, from the second restart on, the feasibility weight (lambda_feas) times this
-    shrink_factor: float = 0.75  # a fine-tune that ends with C below this times its start counts as shrinking ...
-    shrink_volume_boost: float = 4.0  # ... and the fine-tune's volume weight grows by this (at most 3 times)
-    final_volume_weight: float = 0.05
-    seed: int = 0
-    log_every: int = 10
-
-    def __post_init__(self):
-        if self.method not in METHODS:
-            raise ValueError(f"method must be one of {METHODS}")
-        if self.sampling not in SAMPLINGS:
-            raise ValueError(f"sampling must be one of {SAMPLINGS}")
-        if self.volume_domain not in VOLUME_DOMAINS:
-            raise ValueError(f"volume_domain must be one of {VOLUME_DOMAINS}")
-        if self.volume_units not in VOLUME_UNITS:
-            raise ValueError(f"volume_units must be one of {VOLUME_UNITS}")
-        if self.feasibility_per not in FEASIBILITY_PER:
-            raise ValueError(f"feasibility_per must be one of {FEASIBILITY_PER}")
-        for name in ("iterations", "samples", "pool_size", "boundary_samples"):
-            if getattr(self, name) <= 0:
-                raise ValueError(f"{name} must be positive")
-        for name in ("init_iterations", "final_iterations"):
-            if getattr(self, name) < 0:
-                raise ValueError(f"{name} must be >= 0")
-        if not (self.lr > 0 and self.gamma > 0 and self.margin >= 0 and self.band >= 0 and self.beta > 0):
-            raise ValueError("lr, gamma, beta must be > 0 and margin, band >= 0")
-        if not self.volume_leak >= 0:
-            raise ValueError("volume_leak must be >= 0")
-        if not (self.exit_weight >= 0 and self.hard_exit_weight >= 0):
-            raise ValueError("exit_weight and hard_exit_weight must be >= 0")
-        if not self.init_scale > 0:
-            raise ValueError("init_scale must be > 0")
-        if self.collapse_steps < 1 or self.collapse_restarts < 0 or not 0 < self.restart_lr_factor <= 1:
-            raise ValueError("collapse_steps >= 1, collapse_restarts >= 0 and 0 < restart_lr_factor <= 1 are required")
-        if not (0 <= self.collapse_fraction < 1 and 0 < self.restart_feas_factor <= 1):
-            raise ValueError("0 <= collapse_fraction < 1 and 0 < restart_feas_factor <= 1 are required")
-        if not (0 < self.shrink_factor <= 1 and self.shrink_volume_boost >= 1):
-            raise ValueError("0 < shrink_factor <= 1 and shrink_volume_boost >= 1 are required")
-        if self.eps_cap is not None and not self.eps_cap >= 1:
-            raise ValueError("eps_cap must be >= 1 (or None)")
-        object.__setattr__(self, "hidden", tuple(int(w) for w in self.hidden))
-
-    def to_dict(self) -> dict:
-        d = asdict(self)
-        d["hidden"] = list(self.hidden)
-        return d
-
-
-@dataclass
-class History:
-    """Training curves (plain lists, stored in the model file)."""
-
-    iteration: list = field(default_factory=list)
-    loss_vol: list = field(default_factory=list)
-    loss_feas: list = field(default_factory=list)
-    region: list = field(default_factory=list)  # -1 below, 0 inside, 1 above Omega_beta; 2 linear; 3 feasibility phase
-    lam: list = field(default_factory=list)
-    volume_fraction: list = field(default_factory=list)  # fraction of samples of S inside C
-    violation_fraction: list = field(default_factory=list)  # fraction of samples of C with c < margin
-    seconds: list = field(default_factory=list)
-    restarts: list = field(default_factory=list)  # (step, new lr) of each restart after a collapse of C
-    # Every collapse or shrinking of C that training noticed: step, kind, C's fraction of S, remedy and message.
-    collapses: list = field(default_factory=list)
-
-    def to_dict(self) -> dict:
-        return asdict(self)
+# The configuration and the history live in learner.config; they are offered here too, where callers look for them.
+__all__ = ["FEASIBILITY_PER", "METHODS", "SAMPLINGS", "VOLUME_DOMAINS", "VOLUME_UNITS", "History", "TrainConfig", "Trainer",
+           "make_barrier", "seed_everything", "train"]
 
 
 def _flat_grad(loss: torch.Tensor, params: list, retain: bool) -> torch.Tensor:
