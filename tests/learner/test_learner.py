@@ -212,6 +212,24 @@ def test_volume_loss_keeps_a_gradient_where_c_is_empty():
     assert float(g_leak.sum()) > 0  # descending it lowers the bias, so delta falls toward h
 
 
+def test_volume_loss_in_network_units_charges_the_network_and_caps_at_sqrt_h():
+    """units="network": mean |MLP|, capped at sqrt(h + clamp) (plus the leak beyond), the exit term's units."""
+    from learner.losses import volume_loss
+
+    system = get_system("double_integrator")
+    barrier = make_barrier(system, TrainConfig(**SMALL))
+    x = torch.as_tensor(system.sample_box(np.random.default_rng(0), 200))
+    h = torch.as_tensor(system.h_values(x.numpy()))
+    with torch.no_grad():
+        m = barrier.network(x).abs()
+        assert float(volume_loss(barrier, x, units="network")) == pytest.approx(float(m.mean()))
+        barrier.mlp.layers[-1].bias.fill_(3.0)  # |MLP| ~ 3 > sqrt(h + 0.05) everywhere
+        m = barrier.network(x).abs()
+        cap = torch.sqrt(torch.clamp(h + 0.05, min=0.0))
+        want = (cap + 0.01 * (m - cap)).mean()
+        assert float(volume_loss(barrier, x, h, 0.05, 0.01, units="network")) == pytest.approx(float(want))
+
+
 def test_collapse_of_c_restarts_from_a_fresh_network_at_a_lower_lr(monkeypatch):
     """An emptied C restarts training (fresh network from the seed, lr x 0.3), at most collapse_restarts times."""
     import learner.train as train_module
