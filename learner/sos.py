@@ -72,7 +72,7 @@ class SOSConfig:
     iterations: int = 60  # alternation rounds (each: a multiplier step and a barrier step)
     gamma: float = 1.0
     inset: float = 0.01  # the safe box shrunk by this fraction of its half-width (non-polynomial h)
-    cap: float = 0.01  # the objective's truncation level of b (b = 1 at the equilibrium)
+    cap: float = 0.01  # the objective's truncation level of b (b <= s_i <= 1)
     band: float = 0.1  # the objective sees the points where the current b >= -band
     keep: float = 0.1  # the barrier step keeps this fraction of the multiplier step's eps (strictness)
     points: int = 2000  # objective points: a regular grid of S with about this many
@@ -360,7 +360,7 @@ def _start(system, data, deg, gamma, solver) -> tuple[Poly, dict, dict]:
 
 
 def synthesize(system: ControlAffineSystem, config: SOSConfig | None = None, say=None) -> SOSResult:
-    """Alternate the multiplier and barrier steps from the LQR start; return the last barrier that passed both."""
+    """Alternate the multiplier and barrier steps from the LQR start; the result is the round with the largest set."""
     config = config or SOSConfig()
     t0 = time.perf_counter()
     data = sos_data(system, config.inset)
