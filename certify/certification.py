@@ -243,6 +243,9 @@ def claim_text(barrier: Barrier, margin: float) -> str:
     )
     if edge:
         text += f"; and h_theta(x) < 0 on the faces of X along {', '.join(edge)}"
+    if barrier.claims_inside_s and not barrier.below_h:
+        # Not true by construction for this kind (certify/containment.py proves it): part of the claim.
+        text += "; and h(x) >= 0 wherever h_theta(x) >= 0 in X (C inside S)"
     return text + "."
 
 

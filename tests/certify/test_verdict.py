@@ -51,3 +51,19 @@ def test_exit_codes_are_the_documented_ones():
         if code == 0:
             assert level in ("sound", "statistical") and not cex
             assert verdict == "certified" or allow
+
+
+
+def test_the_claim_states_c_inside_s_only_where_it_is_not_by_construction():
+    """A polynomial barrier's claim includes C inside S (proved by certify/containment.py); h - MLP^2's does not."""
+    from certify.certification import claim_text
+    from pcbf_verify.barrier import NeuralBarrier
+    from pcbf_verify.polynomial import FeatureMap, PolynomialBarrier
+    from pcbf_verify.systems import get_system
+
+    system = get_system("double_integrator")
+    assert "C inside S" not in claim_text(NeuralBarrier(system, hidden=(2,)), 0.0)
+    # b = 1 - x0^2 - x1^2 in the normalized features
+    poly = PolynomialBarrier(system, FeatureMap.for_system(system, (False, False)), [[0, 0], [2, 0], [0, 2]],
+                             [1.0, -1.0, -1.0])
+    assert claim_text(poly, 0.0).endswith("; and h(x) >= 0 wherever h_theta(x) >= 0 in X (C inside S).")
