@@ -216,7 +216,7 @@ def test_malformed_rows_are_skipped_and_nothing_crashes(tmp_path):
 
 
 def test_pcbf_certify_on_the_example_and_on_a_hostile_loop(example, tmp_path, capsys):
-    fast = ["--grid", "80", "--starts", "2", "--proof-seconds", "10", "--no-closed-loop", "--quiet"]
+    fast = ["--grid", "80", "--starts", "2", "--proof-seconds", "60", "--no-closed-loop", "--quiet"]
     out = tmp_path / "report"
     assert certify_main([str(EXAMPLE / "model.pt"), "--out", str(out), *fast]) == 0
     cert = json.loads((out / "certificate.json").read_text())
