@@ -20,7 +20,7 @@ from pcbf_verify.app.progress import make_progress
 from pcbf_verify.app.sos_loop import run_sos
 from pcbf_verify.checkpoint import save_model
 from pcbf_verify.errors import InputError
-from pcbf_verify.systems import get_system
+from pcbf_verify.systems import CATALOG, get_system
 
 EPILOG = """\
 exit codes:
@@ -84,7 +84,7 @@ def build_parser():
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
-    p.add_argument("system", help="catalog name (double_integrator, inverted_pendulum, pendulum_lqr, quadrotor) or package.module:function")
+    p.add_argument("system", help=f"catalog name ({', '.join(CATALOG)}) or package.module:function")
     p.add_argument("-o", "--output", required=True, help="model file to write")
     p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE", help="system parameter (repeatable)")
     p.add_argument("--method", choices=["pareto", "linear", "sos"], default=d.method,
