@@ -11,6 +11,7 @@ before it counts.
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -121,7 +122,10 @@ class GridLayout:
         sampler = qmc.Sobol(self.lo.size, scramble=True, seed=self.seed)
         if start:
             sampler.fast_forward(int(start))
-        return qmc.scale(sampler.random(stop - start), self.lo, self.hi)
+        with warnings.catch_warnings():
+            # Rows start..stop of the first 2^m points: the balance scipy warns about is that of the whole sequence.
+            warnings.filterwarnings("ignore", message="The balance properties of Sobol", category=UserWarning)
+            return qmc.scale(sampler.random(stop - start), self.lo, self.hi)
 
 
 def grid_layout(barrier: Barrier, resolution: int, max_points: int, seed: int) -> GridLayout:
