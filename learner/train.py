@@ -356,6 +356,9 @@ class Trainer:
         self._block_start = end  # the next event needs another drop by shrink_factor
         if end < cfg.shrink_factor * start:
             what = f"a fine-tune shrank C from {100 * start:.1f} % to {100 * end:.1f} % of S's samples"
+        elif end >= cfg.shrink_factor * reference:  # neither drop: C is small (at most collapse_fraction of S)
+            what = (f"C holds {100 * end:.1f} % of S's samples after a fine-tune (at most {100 * cfg.collapse_fraction:g} %): "
+                    "it collapsed or the kernel is that small")
         else:
             what = f"the fine-tunes keep shrinking C: from {100 * reference:.1f} % to {100 * end:.1f} % of S's samples"
         if self._boosts < 3 and cfg.shrink_volume_boost > 1:
