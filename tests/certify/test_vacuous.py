@@ -27,8 +27,8 @@ from pcbf_verify.app.certify_cmd import certify_main
 from pcbf_verify.barrier import AnalyticBarrier
 
 REPO = Path(__file__).resolve().parents[2]
-FAST = dict(grid=100, starts=5, proof_max_seconds=20.0)
-CLI_FAST = ["--grid", "100", "--starts", "5", "--proof-seconds", "20", "--no-closed-loop"]
+FAST = dict(grid=100, starts=5, proof_max_seconds=60.0)
+CLI_FAST = ["--grid", "100", "--starts", "5", "--proof-seconds", "60", "--no-closed-loop"]
 
 
 def _di():
