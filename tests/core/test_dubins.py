@@ -119,8 +119,8 @@ def test_a_fine_tune_that_keeps_shrinking_c_raises_the_volume_weight(car):
     fractions = iter(np.linspace(0.6, 0.2, 30).tolist() * 2)
     real_losses = trainer.losses
 
-    def shrinking_losses():
-        loss_vol, loss_feas, stats = real_losses()
+    def shrinking_losses(phase="pareto"):
+        loss_vol, loss_feas, stats = real_losses(phase)
         return loss_vol, loss_feas, {**stats, "volume_fraction": next(fractions)}
 
     trainer.losses = shrinking_losses
