@@ -24,7 +24,7 @@ from collections.abc import Callable
 import numpy as np
 
 from certify.cluster import Session, run_tasks
-from certify.falsify import sample_c
+from certify.falsify import start_points
 from certify.grid import grid_check
 from certify.interval import has_second_order
 from certify.prove import (
@@ -160,20 +160,13 @@ def falsify_distributed(barrier, margin: float = 0.0, starts: int = 100, seed_po
     the in-process check makes.
     """
     t0 = time.perf_counter()
-    system = barrier.system
     starts = int(starts)
     if starts < 0:
         raise ValueError("the number of NLP starts must be >= 0")
     if starts == 0:
         return CheckResult("nlp", "skipped", "no NLP starts requested", 0.0, {"starts": 0})
     rng = np.random.default_rng(seed)
-    seeds = np.zeros((0, system.n)) if seed_points is None else np.atleast_2d(np.asarray(seed_points, dtype=float))
-    seeds = seeds[np.all(np.isfinite(seeds), axis=1)] if len(seeds) else seeds
-    n_seed = min(len(seeds), starts // 2 if starts > 1 else starts)
-    random_pts = sample_c(barrier, rng, starts - n_seed)
-    if len(random_pts) < starts - n_seed:  # C is empty or tiny: fill with points of X
-        random_pts = np.vstack([random_pts, system.sample_box(rng, starts - n_seed - len(random_pts))])
-    x0s = np.vstack([np.clip(seeds[:n_seed], system.lo, system.hi), random_pts]) if n_seed else random_pts
+    x0s, n_seed = start_points(barrier, starts, seed_points, rng)
     figures, cex = nlp_from_points(barrier, x0s, margin, seed, session, source="nlp")
     figures.update(seeded_starts=int(n_seed), margin=float(margin), seconds_per_start=figures["seconds"] / len(x0s))
     if cex:

@@ -113,6 +113,21 @@ def _push_inside(barrier: Barrier, x: np.ndarray, steps: int = 4) -> np.ndarray:
     return x
 
 
+def start_points(barrier, starts: int, seed_points, rng: np.random.Generator,
+                 seed_share: float = 0.5) -> tuple[np.ndarray, int]:
+    """The NLP's start points and how many are seeds: ``seed_share`` of them from the finite seed points
+    (clipped to X, as far as there are), the rest random points of C from ``rng`` (points of X where C is tiny)."""
+    system = barrier.system
+    seeds = np.zeros((0, system.n)) if seed_points is None else np.atleast_2d(np.asarray(seed_points, dtype=float))
+    seeds = seeds[np.all(np.isfinite(seeds), axis=1)] if len(seeds) else seeds
+    n_seed = min(len(seeds), int(starts * float(seed_share)) if starts > 1 else starts)
+    random_pts = sample_c(barrier, rng, starts - n_seed)
+    if len(random_pts) < starts - n_seed:  # C is empty or tiny: fill with points of X
+        random_pts = np.vstack([random_pts, system.sample_box(rng, starts - n_seed - len(random_pts))])
+    x0s = np.vstack([np.clip(seeds[:n_seed], system.lo, system.hi), random_pts]) if n_seed else random_pts
+    return x0s, n_seed
+
+
 def falsify(
     barrier: Barrier,
     margin: float = 0.0,
@@ -138,13 +153,7 @@ def falsify(
     solver = get_solver(barrier, max_iter)
     build_seconds = time.perf_counter() - build0
     p = barrier_parameters(barrier)
-    seeds = np.zeros((0, system.n)) if seed_points is None else np.atleast_2d(np.asarray(seed_points, dtype=float))
-    seeds = seeds[np.all(np.isfinite(seeds), axis=1)] if len(seeds) else seeds
-    n_seed = min(len(seeds), int(starts * float(seed_share)) if starts > 1 else starts)
-    random_pts = sample_c(barrier, rng, starts - n_seed)
-    if len(random_pts) < starts - n_seed:  # C is empty or tiny: fill with points of X
-        random_pts = np.vstack([random_pts, system.sample_box(rng, starts - n_seed - len(random_pts))])
-    x0s = np.vstack([np.clip(seeds[:n_seed], system.lo, system.hi), random_pts]) if n_seed else random_pts
+    x0s, n_seed = start_points(barrier, starts, seed_points, rng, seed_share)
     c0 = FastEvaluator(barrier).evaluate(x0s, keep=())["c"]
     failed, statuses = 0, {}
     best_t, best_x = np.inf, None
