@@ -60,6 +60,15 @@ def _plain(value: Any) -> Any:
     return value
 
 
+def _with_extra(payload: dict, extra: dict | None, required) -> dict:
+    """The payload with the caller's extra keys (plain types) added; none may replace a required key."""
+    for key, value in (extra or {}).items():
+        if key in required:
+            raise ValueError(f"extra key {key!r} would overwrite a required model file key")
+        payload[key] = _plain(value)
+    return payload
+
+
 def model_payload(barrier: NeuralBarrier, training: dict, history: dict, extra: dict | None = None) -> dict:
     system = barrier.system
     payload = {
@@ -79,11 +88,7 @@ def model_payload(barrier: NeuralBarrier, training: dict, history: dict, extra: 
         "training": _plain(training),
         "history": _plain(history),
     }
-    for key, value in (extra or {}).items():
-        if key in REQUIRED_KEYS:
-            raise ValueError(f"extra key {key!r} would overwrite a required model file key")
-        payload[key] = _plain(value)
-    return payload
+    return _with_extra(payload, extra, REQUIRED_KEYS)
 
 
 def atomic_write_bytes(path: Path, writer) -> None:
@@ -117,11 +122,7 @@ def polynomial_payload(barrier: PolynomialBarrier, training: dict, history: dict
         "training": _plain(training),
         "history": _plain(history),
     }
-    for key, value in (extra or {}).items():
-        if key in POLYNOMIAL_REQUIRED:
-            raise ValueError(f"extra key {key!r} would overwrite a required model file key")
-        payload[key] = _plain(value)
-    return payload
+    return _with_extra(payload, extra, POLYNOMIAL_REQUIRED)
 
 
 def save_model(path, barrier: Barrier, training: dict, history: dict, extra: dict | None = None) -> None:
