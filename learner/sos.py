@@ -279,7 +279,11 @@ def containment_scale(b: Poly, data: SOSData, deg: Degrees, solver: str) -> floa
 
 def barrier_step(mult: dict, data: SOSData, deg: Degrees, gamma: float, objective_z: np.ndarray, cap: float,
                  band: float, keep: float, solver: str) -> tuple[Poly, dict]:
-    """With lambda_v, sigma_0 fixed: b of degree ``deg.barrier`` maximizing mean min(b, cap) over the points."""
+    """With lambda_v, sigma_0 fixed: b of degree ``deg.barrier`` maximizing mean min(b, cap) over the points.
+
+    (One step of the alternation: the fixed multipliers, the program's data and degrees, and the step's five
+    settings, each read once here; bundling them would only rename SOSConfig's fields.)
+    """
     nvar = data.fmap.count
     prog = Program(nvar, data.reduced)
     b = prog.free(deg.barrier, reduced=True)
