@@ -360,12 +360,7 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
         fail(path, f"kind must be 'neural' or 'polynomial', not {show(kind)}")
     if kind == "polynomial":
         return _polynomial_model(path, payload, system)
-    missing = [k for k in REQUIRED_KEYS if k not in payload]
-    if missing:
-        fail(path, f"missing keys: {', '.join(missing)}")
-    for name in ("training", "history"):
-        if type(payload[name]) not in MAPPING_TYPES:
-            fail(path, f"training and history must be dicts ({name} is {show(payload[name])})")
+    _check_keys(path, payload, REQUIRED_KEYS)
     built = _system(path, payload, system)
     hidden, activation, in_features, features = _architecture(path, payload, built)
     center, scale = _normalization(path, payload, built)
@@ -417,13 +412,18 @@ def _polynomial_section(path, payload, built: ControlAffineSystem) -> tuple[Feat
     return fmap, exponents, coefficients
 
 
-def _polynomial_model(path, payload: dict, system) -> LoadedModel:
-    missing = [k for k in POLYNOMIAL_REQUIRED if k not in payload]
+def _check_keys(path, payload: dict, required) -> None:
+    """Every required key present, and the training and history sections dicts (either kind of model file)."""
+    missing = [k for k in required if k not in payload]
     if missing:
         fail(path, f"missing keys: {', '.join(missing)}")
     for name in ("training", "history"):
         if type(payload[name]) not in MAPPING_TYPES:
             fail(path, f"training and history must be dicts ({name} is {show(payload[name])})")
+
+
+def _polynomial_model(path, payload: dict, system) -> LoadedModel:
+    _check_keys(path, payload, POLYNOMIAL_REQUIRED)
     built = _system(path, payload, system)
     fmap, exponents, coefficients = _polynomial_section(path, payload, built)
     alpha_obj = _alpha(path, payload)
