@@ -4,8 +4,8 @@ beyond it; the CBF-QP with all four inputs filters it, and the same controller r
 Simulation evidence for the 12-state ``quadrotor`` of the catalog, not part of any claim.  The nominal
 controller is a cascade (position PD with saturated acceleration -> thrust and roll/pitch set points ->
 attitude PD on torques), the standard near-hover design; it knows nothing of the obstacle.  A collision is a
-state inside the true obstacle rectangle of the slides (not the inflated one S keeps out); an exit is
-h_theta < -tolerance at a sample or between samples.
+state inside the true obstacle rectangle of the slides (not the inflated one S keeps out); an exit from C is
+what ``simulate`` counts (h_theta below minus its tolerance at a sample or between samples).
 """
 
 from __future__ import annotations
@@ -20,9 +20,8 @@ from pcbf_verify.filters.cbf_qp import CBFQP
 from pcbf_verify.filters.simulate import sample_in_set, simulate
 from pcbf_verify.filters.study import run_row
 from pcbf_verify.jsonsafe import json_safe
-from pcbf_verify.systems.quadrotor import INERTIA, OBSTACLE
+from pcbf_verify.systems.quadrotor import GRAVITY, INERTIA, OBSTACLE
 
-GRAVITY = 9.81
 GOAL_RADIUS = 0.1  # m: a run ends at the goal when its final position is this close
 
 

@@ -22,11 +22,12 @@ SAFE_LO = (-2.5, -1.0, 0.5, -2.0, -2.0, -2.0, -np.pi / 4, -np.pi / 4, -np.pi / 2
 SAFE_HI = (1.0, 1.0, 2.5, 2.0, 2.0, 2.0, np.pi / 4, np.pi / 4, np.pi / 2, 2.0, 2.0, 2.0)
 MARGIN = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0, np.pi / 12, np.pi / 12, 0.5, 1.0, 1.0, 1.0)
 INERTIA = (0.0082, 0.0082, 0.0149)  # kg m^2, diagonal
+GRAVITY = 9.81  # m/s^2
 OBSTACLE = ((-1.25, -0.5), (-0.125, 0.125))  # the slides' rectangle in x and y (S keeps out of it inflated by 0.25)
 
 
 def quadrotor(mass: float = 1.0, sharpness: float = 20.0) -> ControlAffineSystem:
-    grav = 9.81
+    grav = GRAVITY
     inertia = np.array(INERTIA)
     x = ca.SX.sym("x", 12)
     vel = x[3:6]
