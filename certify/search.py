@@ -52,10 +52,6 @@ class Budget:
         if isinstance(self.batch, bool) or not isinstance(self.batch, int) or self.batch < 1:
             raise InputError(f"batch must be a positive integer, got {self.batch!r}")
 
-    def spent(self, boxes: int, seconds: float) -> Budget:
-        """What is left after ``boxes`` evaluations and ``seconds`` (at least one box and a positive time)."""
-        return Budget(max(1, self.max_boxes - boxes), max(1e-9, self.max_seconds - seconds), self.batch)
-
 
 @dataclass(frozen=True)
 class Region:
@@ -195,7 +191,7 @@ def branch_and_bound(
 ) -> Search:
     """Split boxes of the region (along its free axes) until each is proved or outside, or the budget ends."""
     start = time.perf_counter()
-    total_volume = float(np.prod(np.where(region.free, region.hi - region.lo, 1.0)))
+    total_volume = region.volume_of(region.lo[None], region.hi[None])
     blo, bhi = initial_boxes(region)
     queue: deque = deque([(blo, bhi, np.zeros(len(blo), dtype=int))])
     queued, decided_volume, out = len(blo), 0.0, Search()
