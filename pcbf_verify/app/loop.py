@@ -43,8 +43,11 @@ class LoopConfig:
     margin: float = 0.0  # the certified margin (training uses its own, larger one)
     fast_grid: int = 400
     starts: int = 20
-    proof_max_seconds: float = 40.0
-    proof_max_boxes: int = 2_000_000
+    # The proof's budget is its boxes, so a round's verdict does not depend on the machine's load (a budget of
+    # 40 s used to leave the double integrator's scale-0.995 try inconclusive at load 8 and decided it when idle);
+    # the seconds are a backstop only.  100 000 boxes are 5-10x what the 2-D catalog's proofs take (10-20k).
+    proof_max_seconds: float = 300.0
+    proof_max_boxes: int = 100_000
     finetune_iterations: int = 300
     neighbours: int = 16
     neighbour_radius: float = 0.01  # as a fraction of the width of X per state
@@ -52,7 +55,8 @@ class LoopConfig:
     expand_iterations: int = 0  # after a certified round: Pareto steps that try to grow C (0: stop at the first certificate)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
     grow_scales: tuple = (0.98, 0.99, 0.995)  # after the certificate: output scales s < 1 tried, largest C first
-    grow_proof_seconds: float = 10.0  # proof budget of each scaled try
+    grow_proof_seconds: float = 300.0  # backstop of each scaled try's proof ...
+    grow_proof_boxes: int = 30_000  # ... whose budget is its boxes (a scaled set needing 3x the boxes of C: refused)
 
     def __post_init__(self):
         if self.rounds < 1 or self.fast_grid < 2 or self.starts < 0 or self.finetune_iterations < 1:
@@ -391,7 +395,8 @@ def _grow_by_scaling(run: _LoopRun) -> None:
     adds 0.1 point of the kernel, 0.98 would add 0.35 but is refuted).
     """
     loop, trainer = run.loop, run.trainer
-    budget = replace(loop, proof_max_seconds=min(loop.proof_max_seconds, loop.grow_proof_seconds))
+    budget = replace(loop, proof_max_seconds=min(loop.proof_max_seconds, loop.grow_proof_seconds),
+                     proof_max_boxes=min(loop.proof_max_boxes, loop.grow_proof_boxes))
     base = trainer.barrier
     for scale in sorted(loop.grow_scales):
         if run.out_of_time():
