@@ -17,6 +17,7 @@ import torch
 from learner.config import FEASIBILITY_PER, METHODS, SAMPLINGS, VOLUME_DOMAINS, VOLUME_UNITS, History, TrainConfig
 from learner.losses import feasibility_terms, volume_loss
 from learner.pareto import REGION_CODES, pareto_direction
+from learner.rate import default_gamma
 from learner.sampling import SafeSetPool, boundary_points
 from pcbf_verify.barrier import Alpha, NeuralBarrier
 from pcbf_verify.systems.base import ControlAffineSystem
@@ -57,7 +58,8 @@ def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarr
     from the default scale (measured: 3x gives 92% instead of 89% of the double
     integrator's kernel at equal iterations, see docs/training.md).
     """
-    barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(config.gamma))
+    gamma = config.gamma if config.gamma is not None else default_gamma(system)
+    barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(gamma))
     with torch.no_grad():
         barrier.mlp.layers[0].weight.mul_(config.init_scale)
         barrier.mlp.layers[-1].weight.mul_(0.1)
@@ -113,7 +115,7 @@ class Trainer:
     def adapted(self) -> dict:
         """What training changed from the configuration, for the model file beside ``config.to_dict()``."""
         return {"lr": self.lr, "margin": self.margin, "lambda_feas": self.lambda_feas,
-                "final_volume_weight": self.final_volume_weight}
+                "final_volume_weight": self.final_volume_weight, "gamma": float(self.barrier.alpha.gamma)}
 
     def add_hard_points(self, points: np.ndarray) -> None:
         """Counterexamples (and their neighbourhoods) that the feasibility loss always sees."""

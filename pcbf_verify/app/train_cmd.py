@@ -99,7 +99,8 @@ def build_parser():
     p.add_argument("--samples", type=_positive_int, default=d.samples)
     p.add_argument("--hidden", type=_hidden, default=d.hidden)
     p.add_argument("--activation", choices=["tanh", "softplus", "silu"], default=d.activation)
-    p.add_argument("--gamma", type=_finite_float, default=d.gamma, help="alpha(s) = gamma s")
+    p.add_argument("--gamma", type=_finite_float, default=d.gamma,
+                   help="alpha(s) = gamma s (default: the system's rate of h, at least 1; see docs/training.md)")
     p.add_argument("--margin", type=_finite_float, default=d.margin, help="training margin of the condition")
     p.add_argument("--lr", type=_finite_float, default=d.lr)
     p.add_argument("--exit-weight", type=_finite_float, default=d.exit_weight, help="weight of the term that pushes violating samples out of C")
@@ -137,7 +138,7 @@ def _sos_degree(text: str) -> int:
 def _run_sos(args, system, output: Path) -> int:
     """pcbf-train --method sos: synthesize; with --rounds, the certifier's checks decide (exit 0 certified, 1 not)."""
     try:
-        config = SOSConfig(degree=args.degree, gamma=args.gamma)
+        config = SOSConfig(degree=args.degree, **({} if args.gamma is None else {"gamma": args.gamma}))
     except ValueError as exc:
         raise InputError(str(exc)) from None
     if args.resume:

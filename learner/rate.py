@@ -1,0 +1,74 @@
+"""The default rate of alpha: gamma from how fast the system moves h, not a fixed 1/s.
+
+alpha(s) = gamma s sets how fast h_theta may fall inside C.  The largest feasible C grows with
+gamma (a barrier valid for gamma_1 is valid for every gamma_2 > gamma_1, because h_theta >= 0 on C),
+but a gamma far above the system's own rate leaves the condition binding only in a thin layer
+along the boundary of C, which sampled training does not resolve; a gamma far below it makes the
+condition bind deep inside C and shrinks it.  Measured (docs/training.md, "The rate of alpha"):
+with gamma = 1 the quadrotor's C held 6 % of S and missed the flight's goal, with gamma = 8 (its
+rate, below) 24 % with the start region and the goal inside; the double integrator, whose rate is
+0.22, trains violations it cannot remove at gamma = 2-3.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from pcbf_verify.systems.base import ControlAffineSystem
+
+RATE_SAMPLES = 20_000
+RATE_FLOOR = 1.0  # the rate never goes below the former fixed default, so the slow systems it trained keep it
+
+
+def safe_samples(system: ControlAffineSystem, count: int, seed: int = 0, chunks: int = 200) -> np.ndarray:
+    """Up to ``count`` uniform samples of S by rejection from the box around S (seeded: a property of the system)."""
+    rng = np.random.default_rng(seed)
+    lo, hi = system.safe_set_bounds()
+    found, have = [], 0
+    for _ in range(chunks):
+        x = lo + (hi - lo) * rng.random((max(count, 1024), system.n))
+        x = x[system.h_values(x) >= 0]
+        found.append(x)
+        have += len(x)
+        if have >= count:
+            break
+    return np.concatenate(found)[:count]
+
+
+def h_rate(system: ControlAffineSystem, samples: int = RATE_SAMPLES, seed: int = 0) -> float | None:
+    """r = median over samples of S of max_v |grad h . (f + g v)|, divided by the largest sampled h (1/time).
+
+    Uniform samples of S (seeded, so the value is a property of the system); None when no sample lies in S.
+    """
+    x = safe_samples(system, samples, seed)
+    if not len(x):
+        return None
+    ev = system.evaluate(x)
+    fields = ev["f"][:, None, :] + np.einsum("nij,kj->nki", ev["g"], system.inputs.vertices)
+    speed = np.abs(np.einsum("ni,nki->nk", ev["grad_h"], fields)).max(axis=1)
+    speed, h = speed[np.isfinite(speed)], ev["h"][np.isfinite(ev["h"])]
+    if not len(speed) or not len(h) or np.max(h) <= 0:
+        return None
+    return float(np.median(speed)) / float(np.max(h))
+
+
+def one_figure(value: float) -> float:
+    """``value`` rounded to one significant figure (2.46 -> 2, 7.94 -> 8, 0.43 -> 0.4)."""
+    if not (value > 0 and math.isfinite(value)):
+        raise ValueError("one_figure needs a finite positive value")
+    scale = 10.0 ** math.floor(math.log10(value))
+    return round(value / scale) * scale
+
+
+def default_gamma(system: ControlAffineSystem) -> float:
+    """gamma = max(1, r) to one significant figure, r = ``h_rate(system)`` (1 when S has no sample).
+
+    The catalog: double integrator r = 0.22 and inverted pendulum 1.02 -> 1 (unchanged), Dubins car 0.43 -> 1,
+    pendulum_lqr 2.44 -> 2, planar quadrotor 5.17 -> 5, quadrotor 7.01 -> 7.
+    """
+    r = h_rate(system)
+    if r is None or not math.isfinite(r):
+        return RATE_FLOOR
+    return one_figure(max(RATE_FLOOR, r))
