@@ -55,11 +55,11 @@ def h_rate(system: ControlAffineSystem, samples: int = RATE_SAMPLES, seed: int =
 
 
 def one_figure(value: float) -> float:
-    """``value`` rounded to one significant figure (2.46 -> 2, 7.94 -> 8, 0.43 -> 0.4)."""
+    """``value`` rounded to one significant figure (2.46 -> 2, 7.94 -> 8, 25 -> 30, 0.43 -> 0.4)."""
     if not (value > 0 and math.isfinite(value)):
         raise ValueError("one_figure needs a finite positive value")
     scale = 10.0 ** math.floor(math.log10(value))
-    return round(value / scale) * scale
+    return math.floor(value / scale + 0.5) * scale  # half up: 2.5 -> 3
 
 
 def default_gamma(system: ControlAffineSystem) -> float:
