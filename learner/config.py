@@ -33,7 +33,7 @@ class TrainConfig:
     boundary_samples: int = 1024
     hidden: tuple = (32, 32)
     activation: str = "tanh"
-    gamma: float | None = None  # alpha(s) = gamma s; None: from the system's rate of h (learner.rate.default_gamma)
+    gamma: float | str = 1.0  # alpha(s) = gamma s; "rate": from the system's rate of h (learner.rate.default_gamma)
     margin: float = 0.005  # training margin m_train > the certified margin, so the proof has slack
     band: float = 0.0  # the condition is trained on {h_theta >= -band}
     exit_weight: float = 1.0  # pushes violating points out of C (see learner.losses)
@@ -79,9 +79,9 @@ class TrainConfig:
         for name in ("init_iterations", "final_iterations"):
             if getattr(self, name) < 0:
                 raise ValueError(f"{name} must be >= 0")
-        if not (self.lr > 0 and (self.gamma is None or self.gamma > 0) and self.margin >= 0 and self.band >= 0
-                and self.beta > 0):
-            raise ValueError("lr, gamma, beta must be > 0 and margin, band >= 0")
+        if not (self.lr > 0 and (self.gamma == "rate" or (not isinstance(self.gamma, str) and self.gamma > 0))
+                and self.margin >= 0 and self.band >= 0 and self.beta > 0):
+            raise ValueError("lr, gamma, beta must be > 0 (gamma may be 'rate') and margin, band >= 0")
         if not self.volume_leak >= 0:
             raise ValueError("volume_leak must be >= 0")
         if not (self.exit_weight >= 0 and self.hard_exit_weight >= 0):

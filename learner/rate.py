@@ -1,4 +1,4 @@
-"""The default rate of alpha: gamma from how fast the system moves h, not a fixed 1/s.
+"""``--gamma rate``: alpha's rate from how fast the system moves h, instead of the fixed default 1/s.
 
 alpha(s) = gamma s sets how fast h_theta may fall inside C.  The largest feasible C grows with
 gamma (a barrier valid for gamma_1 is valid for every gamma_2 > gamma_1, because h_theta >= 0 on C),
@@ -7,7 +7,9 @@ along the boundary of C, which sampled training does not resolve; a gamma far be
 condition bind deep inside C and shrinks it.  Measured (docs/training.md, "The rate of alpha"):
 with gamma = 1 the quadrotor's C held 6 % of S and missed the flight's goal, with gamma = 8 (its
 rate, below) 24 % with the start region and the goal inside; the double integrator, whose rate is
-0.22, trains violations it cannot remove at gamma = 2-3.
+0.22, trains violations it cannot remove at gamma = 2-3.  It is an option, not the default: on pendulum_lqr
+(rate 2.44 -> gamma 2) the loop certified none of seeds 0-2 (seed 0: 90.6 % of the kernel at gamma = 1, 4.5 % at 2),
+and on the quadrotor the loop's fine-tunes shrank the larger set without removing its violations.
 """
 
 from __future__ import annotations

@@ -58,7 +58,7 @@ def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarr
     from the default scale (measured: 3x gives 92% instead of 89% of the double
     integrator's kernel at equal iterations, see docs/training.md).
     """
-    gamma = config.gamma if config.gamma is not None else default_gamma(system)
+    gamma = default_gamma(system) if config.gamma == "rate" else config.gamma
     barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(gamma))
     with torch.no_grad():
         barrier.mlp.layers[0].weight.mul_(config.init_scale)

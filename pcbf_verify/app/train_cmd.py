@@ -11,6 +11,7 @@ import torch
 
 from certify.cluster import open_session
 from certify.distributed import cluster_checks
+from learner.rate import default_gamma
 from learner.sos import SOSConfig, SynthesisError
 from learner.train import TrainConfig, Trainer
 from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
@@ -32,6 +33,16 @@ output: with --rounds, one line per round of the loop, then a summary line, on s
 as it is written (a log file shows every round when it ends); progress bars go to stderr (only on a
 terminal, not with CI set); --quiet keeps the summary line only.
 """
+
+
+def _gamma(text: str) -> float | str:
+    """--gamma: a number, or 'rate' (learner.rate.default_gamma)."""
+    if text.strip().lower() == "rate":
+        return "rate"
+    try:
+        return _finite_float(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"expected a finite number or 'rate', got {text!r}") from None
 
 
 def _finite_float(text: str) -> float:
@@ -99,8 +110,8 @@ def build_parser():
     p.add_argument("--samples", type=_positive_int, default=d.samples)
     p.add_argument("--hidden", type=_hidden, default=d.hidden)
     p.add_argument("--activation", choices=["tanh", "softplus", "silu"], default=d.activation)
-    p.add_argument("--gamma", type=_finite_float, default=d.gamma,
-                   help="alpha(s) = gamma s (default: the system's rate of h, at least 1; see docs/training.md)")
+    p.add_argument("--gamma", type=_gamma, default=d.gamma,
+                   help="alpha(s) = gamma s; 'rate': the system's rate of h, at least 1 (see docs/training.md)")
     p.add_argument("--margin", type=_finite_float, default=d.margin, help="training margin of the condition")
     p.add_argument("--lr", type=_finite_float, default=d.lr)
     p.add_argument("--exit-weight", type=_finite_float, default=d.exit_weight, help="weight of the term that pushes violating samples out of C")
@@ -138,7 +149,7 @@ def _sos_degree(text: str) -> int:
 def _run_sos(args, system, output: Path) -> int:
     """pcbf-train --method sos: synthesize; with --rounds, the certifier's checks decide (exit 0 certified, 1 not)."""
     try:
-        config = SOSConfig(degree=args.degree, **({} if args.gamma is None else {"gamma": args.gamma}))
+        config = SOSConfig(degree=args.degree, gamma=default_gamma(system) if args.gamma == "rate" else args.gamma)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     if args.resume:

@@ -44,9 +44,11 @@ def test_catalog_rates_and_the_trained_barrier_takes_them():
     for name, gamma in expected.items():
         system = get_system(name)
         assert default_gamma(system) == pytest.approx(gamma), name
-        assert make_barrier(system, TrainConfig(hidden=(4,))).alpha.gamma == pytest.approx(gamma)
-    # An explicit gamma wins.
-    assert make_barrier(get_system("planar_quadrotor"), TrainConfig(hidden=(4,), gamma=0.5)).alpha.gamma == 0.5
+        assert make_barrier(system, TrainConfig(hidden=(4,), gamma="rate")).alpha.gamma == pytest.approx(gamma)
+    # The default stays gamma = 1 (the rate is an option: pendulum_lqr lost its certificate with it, docs/training.md).
+    assert make_barrier(get_system("planar_quadrotor"), TrainConfig(hidden=(4,))).alpha.gamma == 1.0
+    with pytest.raises(ValueError):
+        TrainConfig(gamma="fast")
 
 
 def test_a_safe_set_without_samples_gives_the_floor():
