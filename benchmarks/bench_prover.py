@@ -9,6 +9,10 @@ term is small, so c > 0 on C with room (the checks below prove it, they do not a
 
     .venv/bin/python -m benchmarks.bench_prover --dims 2 3 4 6 --widths 16 32 64 --seconds 120
     .venv/bin/python -m benchmarks.bench_prover --append --models --dims 6 --widths 32 --seconds 300
+    .venv/bin/python -m benchmarks.bench_prover --append --dims 2 3 4 6 --widths 32 --workers 1 2 --seconds 120
+
+With ``--workers``, each case runs as Dask proof subtrees (``certify.distributed.prove_distributed``) on a local
+cluster of each given size, instead of in-process; the cluster is started before the clock starts.
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ import scipy.linalg
 import torch
 
 from benchmarks.machine import machine
+from certify.cluster import ClusterSpec, open_session
+from certify.distributed import prove_distributed
 from certify.prove import prove
 from pcbf_verify.barrier import NeuralBarrier
 from pcbf_verify.checkpoint import load_model
@@ -77,14 +83,18 @@ def chain_barrier(n: int, width: int, seed: int = 0, activation: str = "tanh") -
     return barrier
 
 
-def run_case(n: int, width: int, linear: bool, seconds: float) -> dict:
+def run_case(n: int, width: int, linear: bool, seconds: float, session=None, workers: int | None = None) -> dict:
     barrier = chain_barrier(n, width)
     split = "gap" if linear else "widest"
     start = time.perf_counter()
-    res = prove(barrier, max_seconds=seconds, max_boxes=50_000_000, linear=linear, split=split)
+    if session is None:
+        res = prove(barrier, max_seconds=seconds, max_boxes=50_000_000, linear=linear, split=split)
+    else:
+        res = prove_distributed(barrier, session=session, max_seconds=seconds, max_boxes=50_000_000, linear=linear,
+                                split=split)
     wall = time.perf_counter() - start
     f = res.figures
-    return {"n": n, "width": width, "bounds": "linear+interval" if linear else "interval", "split": split,
+    return {"n": n, "width": width, "workers": workers, "bounds": "linear+interval" if linear else "interval", "split": split,
             "status": res.status, "boxes": f.get("boxes_evaluated"), "seconds": round(wall, 2),
             "max_depth": f.get("max_depth"), "c_lower_bound": f.get("c_lower_bound"),
             "undecided_volume_fraction": (f["undecided_volume"] / f["state_volume"]) if "undecided_volume" in f else None}
@@ -119,9 +129,10 @@ def _markdown(info: dict, data: dict) -> str:
     for run in data.get("runs", []):
         lines += [f"## Lyapunov-chain barriers, budget {run['budget_seconds']:g} s per proof "
                   f"(load {run['machine']['load_average_1min_at_start']} at start)", "",
-                  "| n | width | bounds | split | status | boxes | seconds | max depth | undecided share of X |",
-                  "|---|---|---|---|---|---|---|---|---|"]
-        lines += [f"| {r['n']} | {r['width']} | {r['bounds']} | {r['split']} | {r['status']} | {r['boxes']} | "
+                  "| n | width | workers | bounds | split | status | boxes | seconds | max depth | undecided share of X |",
+                  "|---|---|---|---|---|---|---|---|---|---|"]
+        lines += [f"| {r['n']} | {r['width']} | {r.get('workers') or 'in-process'} | {r['bounds']} | {r['split']} | "
+                  f"{r['status']} | {r['boxes']} | "
                   f"{r['seconds']} | {r['max_depth']} | {r['undecided_volume_fraction']:.3g} |" for r in run["rows"]]
         lines.append("")
     return "\n".join(lines)
@@ -135,6 +146,9 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results/prover")
     p.add_argument("--models", action="store_true", help="also the committed DI and pendulum models")
     p.add_argument("--append", action="store_true", help="add to the results already in --out")
+    p.add_argument("--workers", type=int, nargs="+", default=None,
+                   help="run each case as Dask subtrees on local clusters of these sizes (default: in-process)")
+    p.add_argument("--bounds", choices=("both", "interval", "linear"), default="both")
     args = p.parse_args()
     info = machine()
     out = Path(args.out)
@@ -143,12 +157,15 @@ def main() -> None:
         data = {"runs": [{"machine": data["machine"], "budget_seconds": data["budget_seconds"], "rows": data["rows"]}]}
     data["machine"] = info
     rows = []
-    for n in args.dims:
-        for width in args.widths:
-            for linear in (False, True):
-                row = run_case(n, width, linear, args.seconds)
-                rows.append(row)
-                print(json.dumps(row), flush=True)
+    kinds = {"both": (False, True), "interval": (False,), "linear": (True,)}[args.bounds]
+    for workers in args.workers or [None]:
+        with open_session(ClusterSpec(workers=workers) if workers else None) as session:
+            for n in args.dims:
+                for width in args.widths:
+                    for linear in kinds:
+                        row = run_case(n, width, linear, args.seconds, session, workers)
+                        rows.append(row)
+                        print(json.dumps(row), flush=True)
     if rows:
         data.setdefault("runs", []).append({"machine": info, "budget_seconds": args.seconds, "rows": rows})
     if args.models:
