@@ -11,7 +11,7 @@ from __future__ import annotations
 
 from certify.appendix_captions import check_of, figure_caption, kernel_words, number
 from certify.appendix_repro import references_block, reproducibility_block, supplementary_block
-from certify.appendix_sim import closed_loop_block, counterexample_table, loop_block, robust_block
+from certify.appendix_sim import closed_loop_block, counterexample_table, events_block, loop_block, robust_block
 from certify.bib import cite_keys
 from certify.render import GEQ, H_THETA, LEQ, B, C, Doc, M, N, Seg, T, mt, prose
 
@@ -367,6 +367,7 @@ def render_appendix(cert: dict, figure_names: list[str]) -> tuple[str, str]:
     robust_block(doc, cert)
     closed_loop_block(doc, cert, figure_names)
     loop_block(doc, cert, figure_names)
+    events_block(doc, cert)
     reproducibility_block(doc, cert)
     supplementary_block(doc, cert)
     references_block(doc)

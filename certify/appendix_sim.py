@@ -10,7 +10,7 @@ import re
 from typing import Any
 
 from certify.appendix_captions import figure_caption
-from certify.loop_record import loop_held_index, loop_record
+from certify.loop_record import events_record, loop_held_index, loop_record
 from certify.render import H_THETA, B, C, Doc, M, N, Seg, T, prose, value_cell, vector_text
 
 MAX_COUNTEREXAMPLE_ROWS = 10  # rows shown in a table; certificate.json keeps all of them
@@ -288,3 +288,16 @@ def loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
         doc.figures([("loop", figure_caption("loop", cert))], width="0.62\\linewidth")
 
 
+
+
+def events_block(doc: Doc, cert: dict) -> None:
+    """What training noticed about C (collapse, shrinking, the loop stopping on it) and the remedy it applied."""
+    events = events_record(cert)
+    if not events:
+        return
+    doc.subsection("Training events")
+    doc.para(T(f"Training recorded {len(events)} event(s) where C collapsed or shrank, with the remedy it applied "
+               "(the messages pcbf-train printed are in certificate.json, model.training.events):"))
+    body = [[[N(e["step"])], [T(e["kind"])], [N(None if e["volume_fraction"] is None else 100 * e["volume_fraction"])],
+             [T(e["remedy"] or "n/a")]] for e in events]
+    doc.table(["step", "kind", "C / S %", "remedy"], body, "rlrl", size="footnotesize")

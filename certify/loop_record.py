@@ -84,6 +84,48 @@ def loop_summary(loop: Any) -> dict | None:
             "best_area_C": best_area, "margin": margin}
 
 
+MAX_EVENTS = 50
+_EVENT_TEXT_LIMIT = 400
+
+
+def _event_text(value: Any, limit: int) -> str | None:
+    if not isinstance(value, str) or not value.strip():
+        return None
+    return " ".join(value.split())[:limit]
+
+
+def training_events(history: Any) -> list[dict]:
+    """The training history's events (C collapsed, shrank, or the loop stopped on it), cleaned and bounded.
+
+    Each kept event has a non-negative integer ``step``, a short ``kind``, C's fraction of S's samples in [0, 1]
+    (or null), the ``remedy`` applied and the ``message`` pcbf-train printed; malformed entries are left out.
+    """
+    events = history.get("collapses") if isinstance(history, dict) else None
+    if not isinstance(events, (list, tuple)):
+        return []
+    kept = []
+    for event in events[:MAX_EVENTS]:
+        if not isinstance(event, dict):
+            continue
+        step, kind = _loop_int(event.get("step")), _loop_text(event.get("kind"))
+        message = _event_text(event.get("message"), _EVENT_TEXT_LIMIT)
+        if step is None or kind is None or message is None:
+            continue
+        fraction = _loop_float(event.get("volume_fraction"))
+        kept.append({"step": step, "kind": kind,
+                     "volume_fraction": fraction if fraction is not None and 0 <= fraction <= 1 else None,
+                     "remedy": _event_text(event.get("remedy"), 120), "message": message})
+    return kept
+
+
+def events_record(cert: dict) -> list[dict]:
+    """The certificate's training events, re-cleaned (a certificate is read back from disk)."""
+    model = cert.get("model") if isinstance(cert, dict) else None
+    training = model.get("training") if isinstance(model, dict) else None
+    events = training.get("events") if isinstance(training, dict) else None
+    return training_events({"collapses": events})
+
+
 def loop_record(cert: dict) -> dict | None:
     """Return the certificate's learn-verify loop entry with only well-formed rounds, or None when it has none."""
     model = cert.get("model") if isinstance(cert, dict) else None

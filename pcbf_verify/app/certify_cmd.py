@@ -22,7 +22,7 @@ from certify.certificate import dumps_certificate
 from certify.ci_summary import append_summary, check_summary_path
 from certify.cluster import open_session
 from certify.distributed import cluster_checks
-from certify.loop_record import loop_summary
+from certify.loop_record import loop_summary, training_events
 from certify.report import check_out_dir, report_certificate, write_report
 from certify.run import Certification, CertifyOptions
 from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for
@@ -194,6 +194,9 @@ def model_info_for(loaded, path: Path) -> dict:
     loop = loop_summary(payload.get("loop"))
     if loop is not None:
         training["loop"] = loop
+    events = training_events(loaded.history)
+    if events:
+        training["events"] = events  # C collapsing or shrinking during training, and what was done about it
     return {
         "path": str(path),
         "sha256": file_sha256(path),

@@ -276,3 +276,26 @@ def test_a_bug_is_exit_4_never_a_verdict(tmp_path, model_file, monkeypatch, caps
     assert out == "" and "Traceback" in err
     assert err.splitlines()[-1].startswith("pcbf-certify: internal error: RuntimeError: something inside broke")
     assert list(tmp_path.iterdir()) == []
+
+
+def test_training_events_reach_the_certificate_and_the_appendix(tmp_path):
+    """history.collapses (what training noticed about C) is cleaned into model.training.events and a table."""
+    events = [
+        {"step": 313, "kind": "collapse", "volume_fraction": 0.02, "remedy": "restart 1 of 2 with lr 0.01 -> 0.003",
+         "message": "C held 2.0 % of S's samples for 50 steps (below 5 %): restart 1 of 2"},
+        {"step": -4, "kind": "collapse", "message": "a negative step is malformed"},
+        {"step": 900, "kind": "shrink", "volume_fraction": 7.5, "remedy": None, "message": "x" * 5000},
+        "not an event",
+    ]
+    path = tmp_path / "di.pt"
+    save_model(path, zero_barrier(), {"method": "linear", "seed": 0}, {**HISTORY, "collapses": events})
+    out_dir = tmp_path / "report"
+    assert certify_main([str(path), "--out", str(out_dir), *FAST]) == 1
+    cert = json.loads((out_dir / "certificate.json").read_text())
+    validate_certificate(cert)
+    kept = cert["model"]["training"]["events"]
+    assert [e["step"] for e in kept] == [313, 900]
+    assert kept[0]["volume_fraction"] == pytest.approx(0.02) and kept[0]["remedy"].startswith("restart 1 of 2")
+    assert kept[1]["volume_fraction"] is None and len(kept[1]["message"]) == 400  # out of [0, 1]; bounded text
+    appendix = (out_dir / "appendix.md").read_text()
+    assert "Training events" in appendix and "restart 1 of 2 with lr 0.01" in appendix
