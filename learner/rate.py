@@ -4,10 +4,10 @@ alpha(s) = gamma s sets how fast h_theta may fall inside C.  The largest feasibl
 gamma (a barrier valid for gamma_1 is valid for every gamma_2 > gamma_1, because h_theta >= 0 on C),
 but a gamma far above the system's own rate leaves the condition binding only in a thin layer
 along the boundary of C, which sampled training does not resolve; a gamma far below it makes the
-condition bind deep inside C and shrinks it.  Measured (docs/training.md, "The rate of alpha"):
-with gamma = 1 the quadrotor's C held 6 % of S and missed the flight's goal, with gamma = 8 (its
-rate, below) 24 % with the start region and the goal inside; the double integrator, whose rate is
-0.22, trains violations it cannot remove at gamma = 2-3.  It is an option, not the default: on pendulum_lqr
+condition bind deep inside C and shrinks it.  Measured (docs/training.md, "The rate of alpha"),
+training alone: the quadrotor at gamma = 8 (about its rate) has 0.26 % of C violating and min c -0.24, at
+gamma = 1 0.57 % and -0.77; the planar quadrotor's C holds 84 % of S at gamma = 5, 69 % at 1; the double
+integrator, whose rate is 0.22, trains violations it cannot remove at gamma = 2-3.  It is an option, not the default: on pendulum_lqr
 (rate 2.44 -> gamma 2) the loop certified none of seeds 0-2 (seed 0: 90.6 % of the kernel at gamma = 1, 4.5 % at 2),
 and on the quadrotor the loop's fine-tunes shrank the larger set without removing its violations.
 """
