@@ -7,8 +7,8 @@ along the boundary of C, which sampled training does not resolve; a gamma far be
 condition bind deep inside C and shrinks it.  Measured (docs/training.md, "The rate of alpha"),
 training alone: the quadrotor at gamma = 8 (about its rate) has 0.26 % of C violating and min c -0.24, at
 gamma = 1 0.57 % and -0.77; the planar quadrotor's C holds 84 % of S at gamma = 5, 69 % at 1; the double
-integrator, whose rate is 0.22, trains violations it cannot remove at gamma = 2-3.  It is an option, not the default: on pendulum_lqr
-(rate 2.44 -> gamma 2) the loop certified none of seeds 0-2 (seed 0: 90.6 % of the kernel at gamma = 1, 4.5 % at 2),
+integrator, whose rate is 0.22, trains violations it cannot remove at gamma = 2-3.
+It is an option, not the default: on pendulum_lqr (rate 2.44 -> gamma 2) the loop certified none of seeds 0-2 (seed 0: 90.6 % of the kernel at gamma = 1, 4.5 % at 2),
 and on the quadrotor the loop's fine-tunes shrank the larger set without removing its violations.
 """
 
