@@ -59,3 +59,16 @@ def test_a_safe_set_without_samples_gives_the_floor():
     assert h_rate(empty) is None
     assert default_gamma(empty) == RATE_FLOOR
     assert np.isfinite(default_gamma(get_system("quadrotor")))
+
+
+def test_cli_gamma_rate_is_recorded_and_the_model_loads(tmp_path):
+    from pcbf_verify.app.train_cmd import main as train_main
+    from pcbf_verify.checkpoint import load_model
+
+    out = tmp_path / "pq.pt"
+    code = train_main(["planar_quadrotor", "-o", str(out), "--gamma", "rate", "--iterations", "6", "--init-iterations",
+                       "2", "--final-iterations", "2", "--samples", "64", "--hidden", "4,4", "--quiet"])
+    assert code == 0
+    loaded = load_model(out)
+    assert loaded.barrier.alpha.gamma == pytest.approx(5.0)
+    assert loaded.training["gamma"] == "rate" and loaded.training["adapted"]["gamma"] == pytest.approx(5.0)

@@ -1,0 +1,98 @@
+"""The 12-state quadrotor trained with the defaults: time, peak memory, C's share of S, the flight's start and goal.
+
+`pcbf-train quadrotor -o MODEL` as a user runs it (training alone, no loop), then, on the model file it wrote:
+C's share of uniform samples of S, the violating share of C and the smallest c on those samples, the share of the
+obstacle flight's start region (hovering states, pcbf_verify.filters.flight.Flight) inside C and h_theta at its
+goal.  The training's peak RSS is the child process's (resource.getrusage of the children).
+
+    .venv/bin/python -m benchmarks.bench_quadrotor_train --gammas 1 rate
+"""
+
+from __future__ import annotations
+
+import argparse
+import resource
+import subprocess
+import time
+from pathlib import Path
+
+import numpy as np
+
+from benchmarks.machine import machine, machine_line, write_results
+from pcbf_verify.checkpoint import load_model
+from pcbf_verify.filters.flight import Flight
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def quality(model: Path, samples: int = 200_000, starts: int = 2000, seed: int = 1) -> dict:
+    """C's share of S, the violating share of C and min c, the start region's share in C, h_theta at the goal."""
+    loaded = load_model(model)
+    barrier, system = loaded.barrier, loaded.barrier.system
+    rng = np.random.default_rng(seed)
+    x = system.lo + (system.hi - system.lo) * rng.random((samples, system.n))
+    ev = barrier.evaluate(x)
+    in_s, in_c = system.h_values(x) >= 0, ev["h_theta"] >= 0
+    flight = Flight()
+    lo, hi = np.array(flight.start_lo), np.array(flight.start_hi)
+    hover = np.zeros((starts, system.n))
+    hover[:, :3] = lo + (hi - lo) * rng.random((starts, 3))
+    goal = np.zeros((1, system.n))
+    goal[0, :3] = flight.goal
+    return {"samples_of_S": int(in_s.sum()), "C_share_of_S": float(in_c.sum() / max(in_s.sum(), 1)),
+            "violating_share_of_C": float(np.mean(ev["c"][in_c] < 0)) if in_c.any() else None,
+            "min_c": float(ev["c"][in_c].min()) if in_c.any() else None,
+            "start_region_in_C": float(np.mean(barrier.evaluate(hover)["h_theta"] >= 0)),
+            "h_theta_at_goal": float(barrier.evaluate(goal)["h_theta"][0]),
+            "gamma": float(barrier.alpha.gamma)}
+
+
+def run(gamma: str, folder: Path, seed: int) -> dict:
+    model = folder / f"quadrotor-gamma-{gamma}-seed{seed}.pt"
+    command = [str(ROOT / ".venv" / "bin" / "pcbf-train"), "quadrotor", "--seed", str(seed), "-o", str(model), "--quiet"]
+    command += [] if gamma == "default" else ["--gamma", gamma]
+    before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
+    t0 = time.perf_counter()
+    proc = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
+    seconds = time.perf_counter() - t0
+    peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss  # KiB on Linux; the largest child so far
+    row = {"command": " ".join(command[1:]).replace(str(ROOT) + "/", ""), "exit_code": proc.returncode,
+           "seconds": round(seconds, 1), "peak_rss_mb": round(peak / 1024, 1) if peak > before else None}
+    if proc.returncode != 0 or not model.exists():
+        return {**row, "error": proc.stderr.strip()[-300:]}
+    return {**row, **quality(model)}
+
+
+def _markdown(info: dict, rows: list) -> str:
+    lines = ["# The quadrotor trained with `pcbf-train quadrotor` (training alone)", "",
+             f"Machine: {machine_line(info)}. Written by `benchmarks/bench_quadrotor_train.py`; one run after another.",
+             "Shares on 200 000 uniform samples of X (those in S) and 2000 hovering starts of the flight's start region.",
+             "", "| command | γ | seconds | peak RSS | C / S | violating share of C | min c | start region in C | "
+             "h_θ at the goal |", "|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| `{r['command']}` | — | {r['seconds']} | — | failed: {r['error']} | | | | |")
+            continue
+        rss = "—" if r["peak_rss_mb"] is None else f"{r['peak_rss_mb']} MB"
+        lines.append(f"| `{r['command']}` | {r['gamma']:g} | {r['seconds']} | {rss} | {100 * r['C_share_of_S']:.1f} % | "
+                     f"{100 * r['violating_share_of_C']:.2f} % | {r['min_c']:.3f} | {100 * r['start_region_in_C']:.0f} % | "
+                     f"{r['h_theta_at_goal']:+.3f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--gammas", nargs="+", default=["default"], help="'default', a number, or 'rate'")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    p.add_argument("--models", default="/tmp/pcbf-bench-quadrotor", help="folder for the model files (not committed)")
+    args = p.parse_args()
+    info = machine()
+    folder = Path(args.models)
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = [run(g, folder, args.seed) for g in args.gammas]
+    write_results(args.out, "quadrotor_train", info, rows, _markdown(info, rows))
+
+
+if __name__ == "__main__":
+    main()
