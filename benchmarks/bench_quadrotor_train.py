@@ -1,7 +1,7 @@
 """The 12-state quadrotor trained with the defaults: time, peak memory, C's share of S, the flight's start and goal.
 
 `pcbf-train quadrotor -o MODEL` as a user runs it (training alone, no loop), then, on the model file it wrote:
-C's share of uniform samples of S, the violating share of C and the smallest c on those samples, the share of the
+C's share of 200 000 uniform samples of S, the violating share of C and the smallest c on those samples, the share of the
 obstacle flight's start region (hovering states, pcbf_verify.filters.flight.Flight) inside C and h_theta at its
 goal.  The training's peak RSS is the child process's (resource.getrusage of the children).
 
@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.machine import machine, machine_line, write_results
+from learner.rate import safe_samples
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.filters.flight import Flight
 
@@ -30,7 +31,7 @@ def quality(model: Path, samples: int = 200_000, starts: int = 2000, seed: int =
     loaded = load_model(model)
     barrier, system = loaded.barrier, loaded.barrier.system
     rng = np.random.default_rng(seed)
-    x = system.lo + (system.hi - system.lo) * rng.random((samples, system.n))
+    x = safe_samples(system, samples, seed)  # uniform on S (S is under 1 % of X: uniform samples of X hold few of C)
     ev = barrier.evaluate(x)
     in_s, in_c = system.h_values(x) >= 0, ev["h_theta"] >= 0
     flight = Flight()
@@ -66,7 +67,8 @@ def run(gamma: str, folder: Path, seed: int) -> dict:
 def _markdown(info: dict, rows: list) -> str:
     lines = ["# The quadrotor trained with `pcbf-train quadrotor` (training alone)", "",
              f"Machine: {machine_line(info)}. Written by `benchmarks/bench_quadrotor_train.py`; one run after another.",
-             "Shares on 200 000 uniform samples of X (those in S) and 2000 hovering starts of the flight's start region.",
+             "Shares on 200 000 uniform samples of S and 2000 hovering starts of the flight's start region; peak RSS is the",
+             "largest child's so far (a later row shows — when it did not exceed an earlier one).",
              "", "| command | γ | seconds | peak RSS | C / S | violating share of C | min c | start region in C | "
              "h_θ at the goal |", "|---|---|---|---|---|---|---|---|---|"]
     for r in rows:

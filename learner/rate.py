@@ -5,11 +5,12 @@ gamma (a barrier valid for gamma_1 is valid for every gamma_2 > gamma_1, because
 but a gamma far above the system's own rate leaves the condition binding only in a thin layer
 along the boundary of C, which sampled training does not resolve; a gamma far below it makes the
 condition bind deep inside C and shrinks it.  Measured (docs/training.md, "The rate of alpha"),
-training alone: the quadrotor at gamma = 8 (about its rate) has 0.26 % of C violating and min c -0.24, at
-gamma = 1 0.57 % and -0.77; the planar quadrotor's C holds 84 % of S at gamma = 5, 69 % at 1; the double
-integrator, whose rate is 0.22, trains violations it cannot remove at gamma = 2-3.
-It is an option, not the default: on pendulum_lqr (rate 2.44 -> gamma 2) the loop certified none of seeds 0-2 (seed 0: 90.6 % of the kernel at gamma = 1, 4.5 % at 2),
-and on the quadrotor the loop's fine-tunes shrank the larger set without removing its violations.
+training alone: the planar quadrotor's C holds 84 % of S at gamma = 5 (its rate), 69 % at 1, with the same
+violating share; the quadrotor's C and violations barely change; the double integrator, whose rate is 0.22,
+trains violations it cannot remove at gamma = 2-3.
+It is an option, not the default: on pendulum_lqr (rate 2.44 -> gamma 2) the loop certified none of seeds 0-2
+(seed 0: 90.6 % of the kernel at gamma = 1, 4.5 % at 2), and on the quadrotor the loop's fine-tunes shrank C
+without removing its violations.
 """
 
 from __future__ import annotations
