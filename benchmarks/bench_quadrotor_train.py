@@ -61,7 +61,7 @@ def run(gamma: str, folder: Path, seed: int) -> dict:
            "seconds": round(seconds, 1), "peak_rss_mb": round(peak / 1024, 1) if peak > before else None}
     if proc.returncode != 0 or not model.exists():
         return {**row, "error": proc.stderr.strip()[-300:]}
-    return {**row, **quality(model)}
+    return {**row, "model": str(model)}
 
 
 def _markdown(info: dict, rows: list) -> str:
@@ -92,7 +92,9 @@ def main() -> None:
     info = machine()
     folder = Path(args.models)
     folder.mkdir(parents=True, exist_ok=True)
+    # Every training first: a child forked after quality() had grown this process would inherit its peak RSS.
     rows = [run(g, folder, args.seed) for g in args.gammas]
+    rows = [r if "error" in r else {**r, **quality(Path(r.pop("model")))} for r in rows]
     write_results(args.out, "quadrotor_train", info, rows, _markdown(info, rows))
 
 
