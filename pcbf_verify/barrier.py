@@ -24,6 +24,7 @@ from pcbf_verify.graph import Program, evaluate_numpy
 from pcbf_verify.interval import Interval
 from pcbf_verify.ops import ACTIVATIONS as _OPS
 from pcbf_verify.ops import get_activation
+from pcbf_verify.ops.graph_forms import system_forms
 from pcbf_verify.ops.linear import LinearBounds, barrier_linear_bounds, box_frame
 from pcbf_verify.ops.network import (
     feature_count,
@@ -40,6 +41,7 @@ from pcbf_verify.ops.network import (
 from pcbf_verify.systems.base import ControlAffineSystem
 
 ACTIVATIONS = _OPS  # name -> Activation (pcbf_verify.ops): the one definition of each
+GRAPH_FORMS = True  # linear forms of the system's graph beside its mean-value forms (pcbf_verify.ops.graph_forms)
 
 
 @dataclass(frozen=True)
@@ -325,7 +327,10 @@ class NeuralBarrier(nn.Module, Barrier):
         sysb = self._system_bounds()
         mid, _ = box_frame(lo, hi)
         at_box = sysb(lo, hi, 2 if sysb.smooth else 1)
-        return barrier_linear_bounds(lo, hi, self.network_form(), at_box, sysb(mid, mid, 1), float(self.alpha.gamma))
+        program = sysb.programs[2] if sysb.smooth else sysb.programs[1]
+        forms = system_forms(program, lo, hi, self.system.inputs.vertices.shape[0]) if GRAPH_FORMS else None
+        return barrier_linear_bounds(lo, hi, self.network_form(), at_box, sysb(mid, mid, 1), float(self.alpha.gamma),
+                                     forms)
 
     def smooth(self) -> bool:
         # The network is smooth by construction (tanh, softplus, SiLU); only h can break it.

@@ -251,6 +251,19 @@ def product(a: Form, b: Form, A: Interval, B: Interval, rad: np.ndarray) -> Form
     return out
 
 
+def _band(form: Form, rad: np.ndarray) -> np.ndarray:
+    with np.errstate(invalid="ignore", over="ignore"):
+        return (form.ru - form.rl) + _updot(np.abs(form.gu - form.gl), rad)
+
+
+def _narrower(x: Form, y: Form, rad: np.ndarray) -> Form:
+    """Per element, whichever of two valid forms of the same quantity has the narrower band over the box."""
+    bx, by = _band(x, rad), _band(y, rad)
+    take = ~(by < bx)  # NaN bands keep x
+    return Form(np.where(take[:, None], x.gl, y.gl), np.where(take, x.rl, y.rl),
+                np.where(take[:, None], x.gu, y.gu), np.where(take, x.ru, y.ru))
+
+
 def square(a: Form, A: Interval, rad: np.ndarray) -> Form:
     """a^2: a tangent below (at the form's centre), the chord of A above."""
     finite = np.isfinite(A.lo) & np.isfinite(A.hi)
@@ -427,14 +440,19 @@ class LinearBounds:
         return best, best_g
 
 
-def barrier_linear_bounds(lo, hi, form, sys_box: dict, sys_mid: dict, gamma: float) -> LinearBounds:
+def barrier_linear_bounds(lo, hi, form, sys_box: dict, sys_mid: dict, gamma: float,
+                          sys_forms: dict | None = None) -> LinearBounds:
     """Linear bounds of h_theta = h - N^2 and c_v over boxes (K, n) for a network form (weights, activation,
     center, scale, periodic) and the system's interval bounds over the boxes (order 2 when smooth, else 1)
-    and at their centres (order 1)."""
+    and at their centres (order 1).  ``sys_forms`` (pcbf_verify.ops.graph_forms.system_forms) adds linear forms
+    of h, grad h and F from the system's graph; per element the narrower of them and the mean-value form is used."""
     zf, Jf, z_iv, J_iv, rad = features_forms(lo, hi, form.center, form.scale, form.periodic)
     K, n = rad.shape
     Nf, N, JNf, JN = network_forms(zf, Jf, z_iv, J_iv, form.weights, form.activation, rad)
     h_iv, gh_iv, F_iv = sys_box["h"], sys_box["grad_h"], sys_box["F"]
+    if sys_forms is not None and "hess_h" in sys_forms and "hess_h" in sys_box:
+        sys_box = {**sys_box, "hess_h": intersect(sys_box["hess_h"], sys_forms["hess_h"]),
+                   "JF": intersect(sys_box["JF"], sys_forms["JF"])}
     if "hess_h" in sys_box:
         h_f = taylor_form(sys_mid["h"], gh_iv, rad, h_iv)
         gh_f = taylor_form(sys_mid["grad_h"], sys_box["hess_h"], rad, gh_iv)
@@ -442,6 +460,13 @@ def barrier_linear_bounds(lo, hi, form, sys_box: dict, sys_mid: dict, gamma: flo
     else:
         # A non-smooth system (|.|, min, max): no mean-value form is claimed, only the enclosures themselves.
         h_f, gh_f, F_f = constant(h_iv, K, n), constant(gh_iv, K, n), constant(F_iv, K, n)
+    if sys_forms is not None:
+        h_f = _narrower(h_f, sys_forms["h"][0], rad)
+        gh_f = _narrower(gh_f, sys_forms["grad_h"][0], rad)
+        F_f = _narrower(F_f, sys_forms["F"][0], rad)
+        h_iv = intersect(h_iv, sys_forms["h"][1])
+        gh_iv = intersect(gh_iv, sys_forms["grad_h"][1])
+        F_iv = intersect(F_iv, sys_forms["F"][1])
     h_r, gh_r, F_r = tighten(h_f, h_iv, rad), tighten(gh_f, gh_iv, rad), tighten(F_f, F_iv, rad)
     P = product(Nf.expand(0).broadcast((n,)), JNf, _broadcast_iv(Interval(N.lo[:, None], N.hi[:, None]), JN.lo.shape),
                 JN, rad)
