@@ -11,6 +11,8 @@
 #   PCBF_ROUNDS        learn-verify rounds (default 6)
 #   PCBF_TRAIN_ARGS    extra pcbf-train flags, e.g. "--iterations 50" for a smoke test
 #   PCBF_CERTIFY_ARGS  extra pcbf-certify flags
+#   PCBF_RECERTIFY     if set: no training; certify the model already in $PCBF_REPORTS_DIR/<system>/model.pt
+#                      (after a change to the certifier, the committed reports are rewritten for the same models)
 # Exit code: 0 when every report was written (whatever its verdict), else the first failure's.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -26,8 +28,12 @@ for system in ${PCBF_SYSTEMS:-double_integrator inverted_pendulum}; do
   out="$WORK/$system/report"
   mkdir -p "$WORK/$system"
   train=0
-  # shellcheck disable=SC2086  # the ARGS variables are lists of flags
-  .venv/bin/pcbf-train "$system" --rounds "${PCBF_ROUNDS:-6}" ${PCBF_TRAIN_ARGS:-} -o "$model" --quiet || train=$?
+  if [ -n "${PCBF_RECERTIFY:-}" ]; then
+    cp "$DEST/$system/model.pt" "$model"
+  else
+    # shellcheck disable=SC2086  # the ARGS variables are lists of flags
+    .venv/bin/pcbf-train "$system" --rounds "${PCBF_ROUNDS:-6}" ${PCBF_TRAIN_ARGS:-} -o "$model" --quiet || train=$?
+  fi
   if [ "$train" -gt 1 ] || [ ! -f "$model" ]; then
     echo "make_reports: pcbf-train $system failed (exit $train)" >&2
     [ "$status" -ne 0 ] || status=${train:-4}
