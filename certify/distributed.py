@@ -72,7 +72,7 @@ def prove_subtree(barrier, item: dict) -> dict:
     seconds = item["deadline"] - time.time()
     if seconds <= 0:  # the proof's time is spent before this subtree started: all of it stays undecided
         return {"boxes_evaluated": 0, "max_depth": 0, "proved_boxes": 0, "outside_boxes": 0,
-                "undecided": np.concatenate([lo, hi])[None, :], "c_lower_bound": None, "counterexamples": [],
+                "undecided": np.stack([lo, hi])[None], "c_lower_bound": None, "counterexamples": [],
                 "stopped_by": "time", "seconds": 0.0}
     X_lo, X_hi = proof_box(barrier.system)
     mean_value = settings.mean_value and has_second_order(barrier)

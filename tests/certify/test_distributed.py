@@ -206,3 +206,18 @@ def test_a_local_cluster_opens_and_closes():
     with open_session(ClusterSpec(workers=1)) as session:
         assert session.workers == 1 and session.client.submit(sum, [1, 2]).result() == 3
     assert session.client.status == "closed"
+
+
+def test_subtrees_that_start_after_the_deadline_stay_undecided(barrier, monkeypatch):
+    """A proof whose time runs out before some subtrees start ends inconclusive with them undecided (no crash).
+
+    The benchmark's 6-state proof on 2 workers hit this: the late subtrees returned their box in the wrong shape.
+    """
+    import certify.distributed as D
+
+    clock = iter(range(0, 10**6, 1000))  # every time.time() call jumps 1000 s: only the first subtree has time left
+    monkeypatch.setattr(D.time, "time", lambda: float(next(clock)))
+    result = prove_distributed(barrier, max_boxes=400, max_seconds=1500, session=None, tasks=4)
+    assert result.status == "inconclusive"
+    undecided = result.artifacts["undecided"]
+    assert undecided.ndim == 3 and undecided.shape[1:] == (2, barrier.system.n) and len(undecided) >= 3
