@@ -117,18 +117,19 @@ def run_model(path: str, linear: bool, seconds: float) -> dict:
 
 
 def _markdown(info: dict, data: dict) -> str:
-    lines = [f"# Prover scaling ({info['cpu']}, {info['cores']} cores, Python {info['python']})", "",
+    lines = [f"# Prover scaling (last run: {info['cpu']}, {info['cores']} cores, Python {info['python']})", "",
              "Every number below comes from `benchmarks/bench_prover.py` runs on this machine (2 cores shared with other",
              "sessions: the load average at start is part of the machine line; timings are wall-clock under that load).", ""]
     if data.get("models"):
-        lines += [f"## Committed models (run with the last section, load {info['load_average_1min_at_start']} at start)", "", "| model | bounds | split | status | boxes | seconds | max depth |",
+        lines += [f"## Committed models (run with the last section, {info['cpu']}, load {info['load_average_1min_at_start']} "
+                  "at start)", "", "| model | bounds | split | status | boxes | seconds | max depth |",
                   "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['model']} | {r['bounds']} | {r['split']} | {r['status']} | {r['boxes']} | {r['seconds']} | "
                   f"{r['max_depth']} |" for r in data["models"]]
         lines.append("")
     for run in data.get("runs", []):
         lines += [f"## Lyapunov-chain barriers, budget {run['budget_seconds']:g} s per proof "
-                  f"(load {run['machine']['load_average_1min_at_start']} at start)", "",
+                  f"({run['machine']['cpu']}, load {run['machine']['load_average_1min_at_start']} at start)", "",
                   "| n | width | workers | bounds | split | status | boxes | seconds | max depth | undecided share of X |",
                   "|---|---|---|---|---|---|---|---|---|---|"]
         lines += [f"| {r['n']} | {r['width']} | {r.get('workers') or 'in-process'} | {r['bounds']} | {r['split']} | "
