@@ -19,25 +19,16 @@ import math
 
 import numpy as np
 
+from learner.sampling import sample_safe_set
 from pcbf_verify.systems.base import ControlAffineSystem
 
 RATE_SAMPLES = 20_000
 RATE_FLOOR = 1.0  # the rate never goes below the former fixed default, so the slow systems it trained keep it
 
 
-def safe_samples(system: ControlAffineSystem, count: int, seed: int = 0, chunks: int = 200) -> np.ndarray:
-    """Up to ``count`` uniform samples of S by rejection from the box around S (seeded: a property of the system)."""
-    rng = np.random.default_rng(seed)
-    lo, hi = system.safe_set_bounds()
-    found, have = [], 0
-    for _ in range(chunks):
-        x = lo + (hi - lo) * rng.random((max(count, 1024), system.n))
-        x = x[system.h_values(x) >= 0]
-        found.append(x)
-        have += len(x)
-        if have >= count:
-            break
-    return np.concatenate(found)[:count]
+def safe_samples(system: ControlAffineSystem, count: int, seed: int = 0) -> np.ndarray:
+    """Up to ``count`` uniform samples of S, seeded: the rate is a property of the system, not of a training run."""
+    return sample_safe_set(system, count, np.random.default_rng(seed), tries=200)
 
 
 def h_rate(system: ControlAffineSystem, samples: int = RATE_SAMPLES, seed: int = 0) -> float | None:

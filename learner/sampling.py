@@ -15,23 +15,30 @@ from pcbf_verify.barrier import NeuralBarrier
 from pcbf_verify.systems.base import ControlAffineSystem
 
 
+def sample_safe_set(system: ControlAffineSystem, count: int, rng: np.random.Generator, tries: int = 1000) -> np.ndarray:
+    """Up to ``count`` uniform samples of S = {h >= 0}: rejection from the box around S, at most ``tries`` draws."""
+    lo, hi = system.safe_set_bounds()
+    chunks, have = [], 0
+    for _ in range(tries):
+        x = lo + (hi - lo) * rng.random((max(count, 1024), system.n))
+        x = x[system.h_values(x) >= 0]
+        chunks.append(x)
+        have += len(x)
+        if have >= count:
+            break
+    return np.concatenate(chunks)[:count]
+
+
 class SafeSetPool:
     """Uniform samples of S = {h >= 0} (rejection from a box around S) with their system values."""
 
     def __init__(self, system: ControlAffineSystem, size: int, rng: np.random.Generator):
-        lo, hi = system.safe_set_bounds()
-        chunks, have = [], 0
-        for _ in range(1000):
-            x = lo + (hi - lo) * rng.random((max(size, 1024), system.n))
-            x = x[system.h_values(x) >= 0]
-            chunks.append(x)
-            have += len(x)
-            if have >= size:
-                break
-        if have == 0:
+        x = sample_safe_set(system, size, rng)
+        if len(x) == 0:
             raise ValueError(f"no sample of the safe set of '{system.name}' found: is {{h >= 0}} empty?")
         self.system = system
-        self.x = np.concatenate(chunks)[:size]
+        self.x = x
+        lo, hi = system.safe_set_bounds()
         self.box_volume = float(np.prod(hi - lo))
         self.values = {k: torch.as_tensor(v) for k, v in system.evaluate(self.x).items()}
         self.xt = torch.as_tensor(self.x)
