@@ -42,6 +42,10 @@ from pcbf_verify.systems.base import ControlAffineSystem
 
 ACTIVATIONS = _OPS  # name -> Activation (pcbf_verify.ops): the one definition of each
 GRAPH_FORMS = True  # linear forms of the system's graph beside its mean-value forms (pcbf_verify.ops.graph_forms)
+# ... for graphs of at most this many instructions: the walk costs per node and box, and a system whose h holds a
+# network (tests/certify/test_prove.py: 2 899 boxes in 60 s with it, against about 2 000 a second without) pays more
+# than the tighter forms save.  The catalog's second-order programs have 101-600 instructions (the quadrotor: 5 163).
+GRAPH_FORMS_MAX_INSTRUCTIONS = 1000
 
 
 @dataclass(frozen=True)
@@ -327,8 +331,9 @@ class NeuralBarrier(nn.Module, Barrier):
         sysb = self._system_bounds()
         mid, _ = box_frame(lo, hi)
         at_box = sysb(lo, hi, 2 if sysb.smooth else 1)
-        program = sysb.programs[2] if sysb.smooth else sysb.programs[1]
-        forms = system_forms(program, lo, hi, self.system.inputs.vertices.shape[0]) if GRAPH_FORMS else None
+        small = [p for p in (sysb.programs[2] if sysb.smooth else None, sysb.programs[1])
+                 if p is not None and len(p.instructions) <= GRAPH_FORMS_MAX_INSTRUCTIONS]
+        forms = system_forms(small[0], lo, hi, self.system.inputs.vertices.shape[0]) if GRAPH_FORMS and small else None
         return barrier_linear_bounds(lo, hi, self.network_form(), at_box, sysb(mid, mid, 1), float(self.alpha.gamma),
                                      forms)
 
