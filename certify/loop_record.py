@@ -31,11 +31,11 @@ def _loop_float(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
-def _loop_text(value: Any) -> str | None:
-    """Return a short one-line string or None."""
+def _loop_text(value: Any, limit: int = _LOOP_TEXT_LIMIT) -> str | None:
+    """Return a one-line string of at most ``limit`` characters, or None."""
     if not isinstance(value, str) or not value.strip():
         return None
-    return " ".join(value.split())[:_LOOP_TEXT_LIMIT]
+    return " ".join(value.split())[:limit]
 
 
 def loop_round_summary(row: Any) -> dict | None:
@@ -88,12 +88,6 @@ MAX_EVENTS = 50
 _EVENT_TEXT_LIMIT = 400
 
 
-def _event_text(value: Any, limit: int) -> str | None:
-    if not isinstance(value, str) or not value.strip():
-        return None
-    return " ".join(value.split())[:limit]
-
-
 def training_events(history: Any) -> list[dict]:
     """The training history's events (C collapsed, shrank, or the loop stopped on it), cleaned and bounded.
 
@@ -108,13 +102,13 @@ def training_events(history: Any) -> list[dict]:
         if not isinstance(event, dict):
             continue
         step, kind = _loop_int(event.get("step")), _loop_text(event.get("kind"))
-        message = _event_text(event.get("message"), _EVENT_TEXT_LIMIT)
+        message = _loop_text(event.get("message"), _EVENT_TEXT_LIMIT)
         if step is None or kind is None or message is None:
             continue
         fraction = _loop_float(event.get("volume_fraction"))
         kept.append({"step": step, "kind": kind,
                      "volume_fraction": fraction if fraction is not None and 0 <= fraction <= 1 else None,
-                     "remedy": _event_text(event.get("remedy"), 120), "message": message})
+                     "remedy": _loop_text(event.get("remedy"), 120), "message": message})
     return kept
 
 

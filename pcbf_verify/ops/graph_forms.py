@@ -38,6 +38,11 @@ _ENCLOSE = {
 }
 
 
+def _negated(f: Form) -> Form:
+    """-f: its sides swap (exact in floats)."""
+    return Form(-f.gu, -f.ru, -f.gl, -f.rl)
+
+
 class FormBackend:
     """``Program.run`` over (Form, Interval) pairs for K boxes with radii ``rad`` (K, n)."""
 
@@ -63,7 +68,7 @@ class FormBackend:
         if name == "assign":
             return a
         if name == "neg":
-            return Form(-f.gu, -f.ru, -f.gl, -f.rl), natural
+            return _negated(f), natural
         if name == "twice":
             return self._pair(scale(f, np.float64(2.0), self.rad), natural)
         if name == "sq":
@@ -79,7 +84,7 @@ class FormBackend:
         if name == "add":
             return self._pair(add(f, g, rad), natural)
         if name == "sub":
-            return self._pair(add(f, Form(-g.gu, -g.ru, -g.gl, -g.rl), rad), natural)
+            return self._pair(add(f, _negated(g), rad), natural)
         if name == "mul":
             return self._pair(product(f, g, A, B, rad), natural)
         if name == "div":
