@@ -39,9 +39,8 @@ def _taylor2(fun, X: np.ndarray, eps: np.ndarray):
         g[:, i] = (fp - fm) / (2 * eps[i])
         H[:, i, i] = (fp - 2 * f0 + fm) / eps[i] ** 2
         for j in range(i + 1, n):
-            e = unit[i] + unit[j]
-            d = unit[i] - unit[j]
-            H[:, i, j] = H[:, j, i] = (fun(X + e) - fun(X - e) - fun(X + d) + fun(X - d)) / (4 * eps[i] * eps[j])
+            e, d = unit[i] + unit[j], unit[i] - unit[j]  # f(++) - f(+-) - f(-+) + f(--)
+            H[:, i, j] = H[:, j, i] = (fun(X + e) - fun(X + d) - fun(X - d) + fun(X - e)) / (4 * eps[i] * eps[j])
     return f0, g, H
 
 
@@ -58,7 +57,7 @@ def _separable_min(g: np.ndarray, H: np.ndarray, r: np.ndarray) -> np.ndarray:
 
 def _second_order(barrier, lo, hi, level: float):
     X, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
-    eps = (barrier.system.hi - barrier.system.lo) * 1e-6
+    eps = (barrier.system.hi - barrier.system.lo) * 1e-5
     vertex = np.argmax(barrier.evaluate(X)["c_v"], axis=1)
     rows = np.arange(len(X))
     c0, gc, Hc = _taylor2(lambda Z: barrier.evaluate(Z)["c_v"][rows, vertex], X, eps)

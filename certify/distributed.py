@@ -2,7 +2,7 @@
 
 The proof box is cut into a fixed grid of sub-boxes (``subtree_boxes``: the number depends on
 the dimension only, never on the workers); each sub-box is one task that runs the prover's
-branch-and-bound (``certify.prove.decide_condition``) to the end or to its share of the box
+branch-and-bound (``certify.prove.condition_decider``) to the end or to its share of the box
 budget.  The tasks run through ``certify.cluster.run_tasks`` (in-process without a session), and
 the verdict and every count are sums over the tasks in task order, so they do not depend on the
 number of workers.  The time budget is one deadline for all tasks (``--proof-seconds`` keeps its
@@ -26,13 +26,12 @@ import numpy as np
 from certify.cluster import Session, run_tasks
 from certify.falsify import start_points
 from certify.grid import grid_check
-from certify.interval import has_second_order
 from certify.prove import (
     MAX_PROOF_DIM,
     SPLIT_RULES,
     ProofSettings,
     check_args,
-    decide_condition,
+    condition_decider,
     proof_box,
     skipped_result,
 )
@@ -74,10 +73,7 @@ def prove_subtree(barrier, item: dict) -> dict:
         return {"boxes_evaluated": 0, "max_depth": 0, "proved_boxes": 0, "outside_boxes": 0,
                 "undecided": np.stack([lo, hi])[None], "c_lower_bound": None, "counterexamples": [],
                 "stopped_by": "time", "seconds": 0.0}
-    X_lo, X_hi = proof_box(barrier.system)
-    mean_value = settings.mean_value and has_second_order(barrier)
-    decide = decide_condition(barrier, float(item["margin"]), float(item["level"]), mean_value, settings.linear,
-                              settings.split, X_hi - X_lo)
+    decide = condition_decider(barrier, float(item["margin"]), float(item["level"]), settings)
     search = branch_and_bound(decide, Region.of(lo, hi, initial_target=64),
                               Budget(int(settings.max_boxes), float(seconds), int(settings.batch)))
     bounds = np.concatenate(search.bounds) if search.bounds else np.zeros(0)

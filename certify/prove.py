@@ -18,6 +18,8 @@ import numpy as np
 
 from certify.interval import barrier_bounds, has_second_order, raw_bounds
 from certify.results import CheckResult, Counterexample
+from certify.second_order import available as second_order_available
+from certify.second_order import decide_second_order
 from certify.search import Budget, Decision, Region, box_list, boxes_volume, branch_and_bound, stack_boxes
 from pcbf_verify.errors import InputError
 from pcbf_verify.graph import UnsupportedOperation
@@ -33,7 +35,8 @@ class ProofSettings:
     """How the proof searches: its budget, its first grid and the bound forms it uses (each with its default).
 
     ``linear`` adds linear bounds (Barrier.linear_bounds) to the interval forms; ``split`` picks the axis
-    ("gap": where the linear bound's sides diverge most; "widest": the widest scaled side).
+    ("gap": where the linear bound's sides diverge most; "widest": the widest scaled side); ``second_order``
+    adds the quadratic models of ``certify.second_order`` where the barrier has third-order enclosures.
     """
 
     max_boxes: int = 2_000_000
@@ -43,6 +46,7 @@ class ProofSettings:
     mean_value: bool = True
     linear: bool = True
     split: str = "gap"
+    second_order: bool = True
 
     @classmethod
     def with_overrides(cls, settings: ProofSettings | None, overrides: dict) -> ProofSettings:
@@ -114,7 +118,7 @@ def _gap_axis(band: np.ndarray, rad: np.ndarray, free_scale: np.ndarray) -> np.n
 
 
 def decide_condition(barrier, margin: float, level: float, mean_value: bool, linear: bool = True,
-                      split: str = "gap", free_scale: np.ndarray | None = None):
+                      split: str = "gap", free_scale: np.ndarray | None = None, second_order: bool = False):
     """Return the decision function of ``prove``: outside C, proved, or a counterexample.
 
     Passes, each on the boxes the previous one left: the natural form of h_theta alone (far
@@ -168,11 +172,26 @@ def decide_condition(barrier, margin: float, level: float, mean_value: bool, lin
             proved[rest] = ~outside[rest] & ok(lower[rest])
             if split == "gap":
                 axis[rest] = _gap_axis(band, lin.rad, free_scale)
+            rest = rest[~(outside[rest] | proved[rest])]
+            if second_order and len(rest):
+                # The quadratic models last, on what the linear bounds left (they cost the most per box).
+                pr3, out3, low3 = decide_second_order(barrier, lo[rest], hi[rest], margin, level)
+                outside[rest[out3]] = True
+                proved[rest[pr3]] = True
+                lower[rest[pr3]] = np.maximum(lower[rest[pr3]], low3[pr3])
         bound = np.where(proved, lower, np.nan)
         return Decision(proved=proved, outside=outside, bound=bound, counterexamples=cex,
                          split=axis if split == "gap" else None)
 
     return decide
+
+
+def condition_decider(barrier, margin: float, level: float, settings: ProofSettings):
+    """``decide_condition`` with the forms ``settings`` asks for and the barrier has (prove and its Dask subtrees)."""
+    lo, hi = proof_box(barrier.system)
+    mean_value = settings.mean_value and has_second_order(barrier)
+    second = settings.second_order and mean_value and second_order_available(barrier)
+    return decide_condition(barrier, margin, level, mean_value, settings.linear, settings.split, hi - lo, second)
 
 
 def skipped_result(name: str, barrier, what: str) -> CheckResult:
@@ -219,8 +238,7 @@ def prove(
     region = Region.of(lo, hi, initial_splits=settings.initial_splits)
     mean_value = settings.mean_value and has_second_order(barrier)
     try:
-        decide = decide_condition(barrier, float(margin), float(level), mean_value, settings.linear,
-                                  settings.split, hi - lo)
+        decide = condition_decider(barrier, float(margin), float(level), settings)
         search = branch_and_bound(decide, region, settings.budget(), progress, "proof")
     except UnsupportedOperation as exc:
         return error_result("proof", exc, 0.0)

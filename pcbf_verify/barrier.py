@@ -24,7 +24,7 @@ from pcbf_verify.graph import Program, evaluate_numpy
 from pcbf_verify.interval import Interval
 from pcbf_verify.ops import ACTIVATIONS as _OPS
 from pcbf_verify.ops import get_activation
-from pcbf_verify.ops.graph_forms import system_forms
+from pcbf_verify.ops.graph_forms import graph_ranges, system_forms
 from pcbf_verify.ops.linear import LinearBounds, barrier_linear_bounds, box_frame
 from pcbf_verify.ops.network import (
     feature_count,
@@ -319,7 +319,18 @@ class NeuralBarrier(nn.Module, Barrier):
         lo = np.atleast_2d(np.asarray(lo, dtype=float))
         hi = np.atleast_2d(np.asarray(hi, dtype=float))
         net = self.network_bounds(lo, hi, order)
-        return below_h_bounds(net, self._system_bounds()(lo, hi, order), float(self.alpha.gamma), order)
+        sysb = self._system_bounds()
+        sys_box = sysb(lo, hi, min(order, 2))
+        if order >= 3:
+            program = sysb.third_order()
+            tighter = (graph_ranges(program, lo, hi) if GRAPH_FORMS and program is not None
+                       and len(program.instructions) <= GRAPH_FORMS_MAX_INSTRUCTIONS else None)
+            sys_box = {**sys_box, **sysb.third(lo, hi, tighter)}
+        return below_h_bounds(net, sys_box, float(self.alpha.gamma), order)
+
+    def has_third_order(self) -> bool:
+        """Whether ``raw_bounds`` gives order 3 (Hessians of c_v over boxes, for the second-order form)."""
+        return self._system_bounds().third_order() is not None
 
     def has_second_order(self) -> bool:
         return self._system_bounds().smooth

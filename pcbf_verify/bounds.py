@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from pcbf_verify.graph import Program
-from pcbf_verify.interval import Interval, add, idot, mul, program_bounds, scale, sq, sub, twice
+from pcbf_verify.interval import Interval, add, idot, intersect, mul, program_bounds, scale, sq, sub, twice
 
 NONSMOOTH_OPS = {ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX}
 
@@ -54,6 +54,39 @@ class SystemBounds:
         }
         second = [h, gh, ca.horzcat(*F), ca.densify(ca.jacobian(gh, x)), ca.vertcat(*[ca.densify(ca.jacobian(Fv, x)) for Fv in F])]
         self.programs[2] = _second_order_program("sys2", x, second, system.function)
+        self._third: Program | None | bool = False  # built on first use (third_order)
+
+    def third_order(self) -> Program | None:
+        """The program of the third derivatives of h (n*n, n) and the second of each F_v (k*n*n, n); None when
+        the system is not smooth or its graph has no interval form (built once, on first use)."""
+        if self._third is False:
+            x, n = self.system.x, self.system.n
+            hess = ca.densify(ca.jacobian(self.system.grad_h, x))
+            t_h = ca.vertcat(*[ca.densify(ca.jacobian(hess[:, i], x)) for i in range(n)])  # row i*n + j, column k
+            hf = []
+            for Fv in vertex_fields(self.system):
+                JF = ca.densify(ca.jacobian(Fv, x))
+                hf += [ca.densify(ca.jacobian(JF[:, a], x)) for a in range(n)]  # block v*n + a: rows i, columns b
+            self._third = (_second_order_program("sys3", x, [t_h, ca.vertcat(*hf)], self.system.function)
+                           if self.smooth else None)
+        return self._third
+
+    def third(self, lo: np.ndarray, hi: np.ndarray, tighter: list[Interval] | None = None) -> dict[str, Interval]:
+        """Enclosures over boxes (K, n): third_h (K,n,n,n) and hess_F (K,k,n,n,n), [v, i, a, b] = d2 F_v,i / dx_a dx_b.
+
+        ``tighter``: other enclosures of the third-order program's outputs (the graph forms' ranges) to intersect."""
+        program = self.third_order()
+        if program is None:
+            raise ValueError("the system has no third-order bounds")
+        t_h, hf = program_bounds(program, lo, hi)
+        if tighter is not None:
+            t_h, hf = intersect(t_h, tighter[0]), intersect(hf, tighter[1])
+        K, n = np.atleast_2d(lo).shape
+        k = self.system.inputs.vertices.shape[0]
+        # t_h rows i*n + j, columns k_: d3 h / dx_i dx_j dx_k.  hf rows (v*n + a)*n + i, columns b.
+        third_h = Interval(t_h.lo.reshape(K, n, n, n), t_h.hi.reshape(K, n, n, n))
+        H = Interval(hf.lo.reshape(K, k, n, n, n), hf.hi.reshape(K, k, n, n, n))  # [v, a, i, b]
+        return {"third_h": third_h, "hess_F": Interval(H.lo.transpose(0, 1, 3, 2, 4), H.hi.transpose(0, 1, 3, 2, 4))}
 
     @property
     def smooth(self) -> bool:
@@ -107,7 +140,29 @@ def below_h_bounds(net: list[Interval], sysb: dict[str, Interval], gamma: float,
         t1 = idot(Ht[:, None, :, :], sysb["F"][:, :, :, None], axis=2)  # (K, k, n)
         t2 = idot(sysb["JF"], res["grad"][:, None, :, None], axis=2)
         res["grad_c_v"] = add(add(t1, t2), scale(res["grad"], gamma)[:, None, :])
+        res["hess_h_theta"] = Ht
+    if order >= 3:
+        res["hess_c_v"] = _hess_c_v(net, sysb, res, gamma)
     return res
+
+
+def _hess_c_v(net: list[Interval], sysb: dict[str, Interval], res: dict[str, Interval], gamma: float) -> Interval:
+    """The Hessian (K, k, n, n) of c_v = grad h_theta . F_v + gamma h_theta, from third derivatives.
+
+    d2 c_v / dx_a dx_b = sum_i T_iab F_v,i + H_ia dF_v,i/dx_b + H_ib dF_v,i/dx_a + g_i d2 F_v,i/dx_a dx_b + gamma H_ab
+    with g, H, T the gradient, Hessian and third derivatives of h_theta = h - N^2.
+    """
+    N, JN, HN, TN = net[0], net[1], net[2], net[3]
+    # T of N^2 / 2: N T_N + JN_i HN_jk + JN_j HN_ik + JN_k HN_ij
+    half = add(add(mul(N[:, None, None, None], TN), mul(JN[:, :, None, None], HN[:, None, :, :])),
+               add(mul(JN[:, None, :, None], HN[:, :, None, :]), mul(JN[:, None, None, :], HN[:, :, :, None])))
+    T = sub(sysb["third_h"], twice(half))  # (K, n, n, n)
+    H, g, F, JF, HF = res["hess_h_theta"], res["grad"], sysb["F"], sysb["JF"], sysb["hess_F"]
+    t1 = idot(T[:, None, :, :, :], F[:, :, :, None, None], axis=2)  # sum_i T_iab F_i -> (K, k, n, n)
+    HJ = idot(H[:, None, :, :, None], JF[:, :, :, None, :], axis=2)  # sum_i H_ia JF_ib -> (K, k, n(a), n(b))
+    t2 = add(HJ, Interval(HJ.lo.transpose(0, 1, 3, 2), HJ.hi.transpose(0, 1, 3, 2)))
+    t3 = idot(g[:, None, :, None, None], HF, axis=2)  # sum_i g_i HF_iab
+    return add(add(t1, t2), add(t3, scale(H, gamma)[:, None, :, :]))
 
 
 class ExpressionBounds:

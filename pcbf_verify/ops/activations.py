@@ -96,7 +96,7 @@ class Activation(ABC):
     @abstractmethod
     def casadi(z): ...
 
-    # intervals: enclosures of sigma, sigma', sigma'' over Y (as many as order + 1)
+    # intervals: enclosures of sigma and its first three derivatives over Y (as many as order + 1)
     @classmethod
     @abstractmethod
     def interval(cls, Y: Interval, order: int = 0) -> list[Interval]: ...
@@ -146,6 +146,9 @@ class Tanh(Activation):
         if order >= 2:
             # tanh'' = -2 t (1 - t^2), with intervals of t.
             out.append(mul(scale(T, -2.0), out[1]))
+        if order >= 3:
+            # the third derivative: -2 (1 - t^2)(1 - 3 t^2).
+            out.append(mul(scale(out[1], -2.0), sub(Interval(1.0), scale(sq(T), 3.0))))
         return out
 
 
@@ -195,6 +198,9 @@ class Softplus(Activation):
             out.append(S)
             if order >= 2:
                 out.append(_logistic_curvature(S))
+            if order >= 3:
+                # the third derivative: s (1 - s)(1 - 2 s).
+                out.append(mul(out[2], sub(Interval(1.0), scale(S, 2.0))))
         return out
 
 
@@ -243,6 +249,11 @@ class SiLU(Activation):
             S = _sigmoid_interval(Y)
             one = Interval(1.0)
             out.append(mul(_logistic_curvature(S), Interval(2.0) + mul(Y, sub(one, scale(S, 2.0)))))
+        if order >= 3:
+            # the third derivative: P (3 Q + y Q^2 - 2 y P) with P = s (1 - s), Q = 1 - 2 s.
+            S = _sigmoid_interval(Y)
+            P, Q = _logistic_curvature(S), sub(Interval(1.0), scale(S, 2.0))
+            out.append(mul(P, sub(add(scale(Q, 3.0), mul(Y, sq(Q))), scale(mul(Y, P), 2.0))))
         return out
 
 

@@ -129,6 +129,20 @@ def graph_forms(program: Program, lo: np.ndarray, hi: np.ndarray) -> list[list[t
     return result
 
 
+def graph_ranges(program: Program, lo: np.ndarray, hi: np.ndarray) -> list[Interval]:
+    """The ranges of every output over boxes (K, n) from the graph forms, each (K, rows, cols) as ``program_bounds``."""
+    K = np.atleast_2d(lo).shape[0]
+    result = []
+    for (rows, cols), values in zip(program.out_shapes, graph_forms(program, lo, hi)):
+        if not values:
+            result.append(Interval(np.zeros((K, rows, cols))))
+            continue
+        ls = np.stack([np.broadcast_to(A.lo, (K,)) for _, A in values], axis=1)
+        hs = np.stack([np.broadcast_to(A.hi, (K,)) for _, A in values], axis=1)
+        result.append(Interval(ls.reshape(K, cols, rows).transpose(0, 2, 1), hs.reshape(K, cols, rows).transpose(0, 2, 1)))
+    return result
+
+
 def stack(pairs: list[tuple[Form, Interval]], shape: tuple) -> tuple[Form, Interval]:
     """One Form (K, *shape) and its range from a row-major list of scalar (Form, Interval) pairs."""
     K, n = pairs[0][0].gl.shape

@@ -114,13 +114,16 @@ def mlp_casadi(z, weights: list[tuple], activation: str):
 
 
 def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, order: int) -> list[Interval]:
-    """Enclosures of the network input z (K, d), dz/dx (K, n, d) and d2z/dx2 (K, n, n, d) over boxes."""
+    """Enclosures of the network input z (K, d), dz/dx (K, n, d), d2z/dx2 (K, n, n, d) and d3z/dx3 (K, n, n, n, d)
+    over boxes (as many as order + 1)."""
     K, n = lo.shape
     d = feature_count(periodic)
     zl, zh = [], []
     Jl, Jh = np.zeros((K, n, d)), np.zeros((K, n, d))
     Hl = np.zeros((K, n, n, d)) if order >= 2 else None
     Hh = np.zeros_like(Hl) if order >= 2 else None
+    Tl = np.zeros((K, n, n, n, d)) if order >= 3 else None
+    Th = np.zeros_like(Tl) if order >= 3 else None
     j = 0
     for i, p in enumerate(periodic):
         X = Interval(lo[:, i], hi[:, i])
@@ -133,6 +136,9 @@ def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, o
             if order >= 2:
                 Hl[:, i, i, j], Hh[:, i, i, j] = -S.hi, -S.lo
                 Hl[:, i, i, j + 1], Hh[:, i, i, j + 1] = -C.hi, -C.lo
+            if order >= 3:  # third derivatives: -cos for sin, sin for cos
+                Tl[:, i, i, i, j], Th[:, i, i, i, j] = -C.hi, -C.lo
+                Tl[:, i, i, i, j + 1], Th[:, i, i, i, j + 1] = S.lo, S.hi
             j += 2
         else:
             Z = div(sub(X, Interval(float(center[i]))), Interval(float(scale[i])))
@@ -146,11 +152,23 @@ def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, o
         out.append(Interval(Jl, Jh))
     if order >= 2:
         out.append(Interval(Hl, Hh))
+    if order >= 3:
+        out.append(Interval(Tl, Th))
     return out
 
 
+def _third(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> Interval:
+    """The third derivatives (K, n, n, n, d) of sigma(Y) from sigma's first three derivatives and Y's (chain rule)."""
+    S1, S2, S3 = (a[:, None, None, None, :] for a in acts[1:4])
+    Ji, Jj, Jk = JY[:, :, None, None, :], JY[:, None, :, None, :], JY[:, None, None, :, :]
+    cube = mul(mul(Ji, Jj), Jk)
+    mixed = iadd(iadd(mul(HY[:, :, :, None, :], Jk), mul(HY[:, :, None, :, :], Jj)), mul(HY[:, None, :, :, :], Ji))
+    return iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY))
+
+
 def mlp_interval(feats: list[Interval], weights, activation: str, order: int) -> list[Interval]:
-    """Enclosures of the output (K,), and by order its gradient (K, n) and Hessian (K, n, n), layer by layer.
+    """Enclosures of the output (K,), and by order its gradient (K, n), Hessian (K, n, n) and third derivatives
+    (K, n, n, n), layer by layer.
 
     ``feats`` is what ``features_interval`` returns for the same order.
     """
@@ -158,6 +176,7 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int) ->
     z = feats[0]
     J = feats[1] if order >= 1 else None
     H = feats[2] if order >= 2 else None
+    T = feats[3] if order >= 3 else None
     for W, b in weights[:-1]:
         Y = linear(z, W, b)
         acts = act.interval(Y, order)
@@ -167,6 +186,8 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int) ->
             S1 = acts[1]
             if order >= 2:
                 HY = linear(H, W)  # (K, n, n, d)
+                if order >= 3:
+                    T = _third(acts, JY, HY, linear(T, W))
                 outer = mul(JY[:, :, None, :], JY[:, None, :, :])
                 H = iadd(mul(acts[2][:, None, None, :], outer), mul(S1[:, None, None, :], HY))
             J = mul(S1[:, None, :], JY)
@@ -176,4 +197,6 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int) ->
         out.append(linear(J, W)[:, :, 0])
     if order >= 2:
         out.append(linear(H, W)[:, :, :, 0])
+    if order >= 3:
+        out.append(linear(T, W)[:, :, :, :, 0])
     return out

@@ -1,0 +1,131 @@
+"""The second-order form: quadratic models of c_v and h_theta on a box, decided on sub-boxes.
+
+On a box B with centre x0, for y = x - x0 (Taylor with the integral remainder)
+
+    c_v(x0 + y) = c_v(x0) + grad c_v(x0) . y + y^T M y / 2,   M in the interval Hessian of c_v over B,
+
+and the same for h_theta.  The centre values and gradients are enclosures at the point (tight); the
+Hessians are enclosures over B (``Barrier.raw_bounds`` order 3: the network's third derivatives
+in matrix form and the system's from its CasADi graph).  The model's error is the spread of the
+Hessian over B times |y|^2, third order where the linear bounds' is second order: near a stretch
+of the boundary of C where c is nearly 0, the linear bounds must split until their gap is below c,
+the quadratic model much sooner (benchmarks/prover_anatomy.py measured what it can save).
+
+The claim "c >= margin wherever h_theta >= level" is decided on a grid of m^n sub-boxes of B: a
+sub-box is outside when the model's upper bound of h_theta is below level on it, proved when for
+some vertex v the model's lower bound of c_v on {h_theta >= level} (the Lagrangian bound of
+``ops.linear``, with the quadratic part a constant on the sub-box) clears the margin.  B is
+proved when every sub-box is outside or proved (and not all are outside), outside when all are.
+Every step is interval arithmetic rounded outward, so the decision is as sound as the interval forms.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+
+from pcbf_verify.interval import Interval, add, down, idot, isum, mul, scale, sub, up
+
+MAX_SUBBOXES = 64  # sub-boxes per box: 8^2, 4^3, 2^6; above 6 states the form is not used
+_LAMBDA_SCALES = (0.5, 1.0, 2.0)
+
+
+def subdivisions(n: int) -> int:
+    """Sub-boxes per axis for n states (0: the form is not used)."""
+    for m in range(8, 1, -1):
+        if m**n <= MAX_SUBBOXES:
+            return m
+    return 0
+
+
+def available(barrier) -> bool:
+    """Whether the barrier gives third-order enclosures (a network barrier on a smooth system) and n allows it."""
+    return (hasattr(barrier, "has_third_order") and subdivisions(barrier.system.n) > 0
+            and barrier.has_third_order())
+
+
+def _edges(lo: np.ndarray, hi: np.ndarray, mid: np.ndarray, m: int) -> np.ndarray:
+    """Sub-box edges in y = x - mid (K, n, m + 1): the outer ones rounded outward, shared ones exact floats."""
+    ylo = down(lo - mid)
+    yhi = up(hi - mid)
+    t = np.linspace(0.0, 1.0, m + 1)
+    E = ylo[:, :, None] + (yhi - ylo)[:, :, None] * t
+    E[:, :, 0], E[:, :, -1] = ylo, yhi
+    return np.maximum.accumulate(E, axis=2)  # monotone even after rounding, so the sub-boxes cover [ylo, yhi]
+
+
+def _quadratic(yc: np.ndarray, U: Interval, M: Interval) -> tuple[Interval, Interval]:
+    """y^T M y / 2 on sub-boxes y = yc + u, u in U, centred: (constant part, slope M yc of the part linear in u).
+
+    y^T M y / 2 = yc^T M yc / 2 + (M yc) . u + u^T M u / 2 for a symmetric M; each part is enclosed for every
+    M in the interval matrix.  yc, U: (K, S, n); M: (K, n, n), or (K, k, n, n) per vertex (then k after S).
+    """
+    Yc = Interval(yc)
+    if M.lo.ndim == 4:
+        Yc, U, M = Yc[:, :, None, :], U[:, :, None, :], M[:, None]  # (K, S, 1, n) and (K, 1, k, n, n)
+    else:
+        M = M[:, None]  # (K, 1, n, n)
+    slope = isum(mul(M, Yc[..., None, :]), -1)  # (.., n): sum_j M_ij yc_j
+    centre = idot(slope, Yc, -1)
+    spread = isum(isum(mul(M, mul(U[..., :, None], U[..., None, :])), -1), -1)
+    return scale(add(centre, spread), 0.5), slope
+
+
+def _linear_min(G: Interval, Y: Interval) -> np.ndarray:
+    """Lower bound of G . y over y in Y (sum over the last axis; G broadcast against Y)."""
+    return isum(mul(G, Y), -1).lo
+
+
+def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float):
+    """Return (proved, outside, bound) for boxes (K, n) by the quadratic models (see the module docstring).
+
+    ``bound`` is the smallest proved lower bound of c over the box's proved sub-boxes (NaN where not proved).
+    """
+    K, n = lo.shape
+    m = subdivisions(n)
+    mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
+    at = barrier.raw_bounds(mid, mid, order=2)
+    box = barrier.raw_bounds(lo, hi, order=3)
+    E = _edges(lo, hi, mid, m)
+    cells = np.array(list(itertools.product(range(m), repeat=n)))  # (S, n)
+    axes = np.arange(n)
+    a, b = E[:, axes, cells], E[:, axes, cells + 1]  # (K, S, n)
+    yc = np.minimum(np.maximum(0.5 * (a + b), a), b)
+    U = Interval(down(a - yc), up(b - yc))  # u = y - yc on each sub-box
+    # Each model is  value + slope . u  on a sub-box: value = f0 + g . yc + (quadratic), slope = g + M yc.
+    qh, sh = _quadratic(yc, U, box["hess_h_theta"])
+    g_h = at["grad"][:, None, :]  # (K, 1, n)
+    h_rest = add(add(at["h_theta"][:, None], idot(g_h, Interval(yc), -1)), qh)  # (K, S)
+    gh = add(g_h, sh)  # (K, S, n)
+    h_hi = up(h_rest.hi + (-_linear_min(Interval(-gh.hi, -gh.lo), U)))
+    outside = h_hi < level  # (K, S)
+    # c_v on each sub-box: lower bounds on {h_theta >= level} by the Lagrangian
+    qc, sc = _quadratic(yc, U, box["hess_c_v"])  # (K, S, k), (K, S, k, n)
+    g_c = at["grad_c_v"][:, None, :, :]  # (K, 1, k, n)
+    c_rest = add(add(at["c_v"][:, None, :], idot(g_c, Interval(yc[:, :, None, :]), -1)), qc)  # (K, S, k)
+    gc = add(g_c, sc)  # (K, S, k, n)
+    Uv = U[:, :, None, :]
+    best = down(_linear_min(gc, Uv) + c_rest.lo)  # lam = 0
+    mid_gc = 0.5 * (gc.lo + gc.hi)
+    mid_gh = 0.5 * (gh.lo + gh.hi)[:, :, None, :]
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ratios = [mid_gc[..., i] / mid_gh[..., i] for i in range(n)]
+        proj = np.sum(mid_gc * mid_gh, axis=-1) / np.sum(mid_gh * mid_gh, axis=-1)
+    candidates = [*ratios, *(proj * f for f in _LAMBDA_SCALES)]
+    h_shift = sub(h_rest, Interval(np.float64(level)))[:, :, None]  # (K, S, 1)
+    for lam in candidates:
+        L = Interval(np.where(np.isfinite(lam) & (lam > 0), lam, 0.0))  # (K, S, k)
+        with np.errstate(invalid="ignore", over="ignore"):
+            G = sub(gc, mul(L[..., None], Interval(gh.lo[:, :, None, :], gh.hi[:, :, None, :])))
+            const = sub(c_rest, mul(L, h_shift))
+            low = down(const.lo + _linear_min(G, Uv))
+        best = np.maximum(best, np.where(np.isnan(low), -np.inf, low))
+    lower = np.max(best, axis=2)  # (K, S): c >= max_v c_v
+    ok = lower > margin if margin == 0 else lower >= margin
+    decided = outside | ok
+    all_out = outside.all(axis=1)
+    proved = decided.all(axis=1) & ~all_out
+    bound = np.where(proved, np.min(np.where(outside, np.inf, lower), axis=1), np.nan)
+    return proved, all_out, bound
+
