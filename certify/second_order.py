@@ -77,11 +77,25 @@ def _linear_min(G: Interval, Y: Interval) -> np.ndarray:
     return isum(mul(G, Y), -1).lo
 
 
+CHUNK_ELEMENTS = 2_000_000  # boxes per chunk x n^3 x widest layer: the third derivatives' arrays stay ~100 MB
+
+
 def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float):
     """Return (proved, outside, bound) for boxes (K, n) by the quadratic models (see the module docstring).
 
     ``bound`` is the smallest proved lower bound of c over the box's proved sub-boxes (NaN where not proved).
+    Boxes go in chunks, so the third derivatives (K x n^3 per neuron) stay bounded in memory.
     """
+    K, n = lo.shape
+    width = max((W.shape[0] for W, _ in barrier.network_form().weights), default=1)
+    chunk = max(1, CHUNK_ELEMENTS // (n**3 * width))
+    parts = [_decide(barrier, lo[i:i + chunk], hi[i:i + chunk], margin, level) for i in range(0, K, chunk)]
+    if not parts:
+        return np.zeros(0, bool), np.zeros(0, bool), np.zeros(0)
+    return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
+
+
+def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float):
     K, n = lo.shape
     m = subdivisions(n)
     mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)

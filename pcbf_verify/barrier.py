@@ -19,9 +19,9 @@ import numpy as np
 import torch
 from torch import nn
 
-from pcbf_verify.bounds import ExpressionBounds, SystemBounds, below_h_bounds, has_nonsmooth
+from pcbf_verify.bounds import ExpressionBounds, SystemBounds, below_h_bounds, has_nonsmooth, mean_value
 from pcbf_verify.graph import Program, evaluate_numpy
-from pcbf_verify.interval import Interval
+from pcbf_verify.interval import Interval, down, intersect, up
 from pcbf_verify.ops import ACTIVATIONS as _OPS
 from pcbf_verify.ops import get_activation
 from pcbf_verify.ops.graph_forms import graph_ranges, system_forms
@@ -42,6 +42,7 @@ from pcbf_verify.systems.base import ControlAffineSystem
 
 ACTIVATIONS = _OPS  # name -> Activation (pcbf_verify.ops): the one definition of each
 GRAPH_FORMS = True  # linear forms of the system's graph beside its mean-value forms (pcbf_verify.ops.graph_forms)
+CENTRED_ORDER = 2  # network enclosures of this order and above also use per-layer mean-value forms (ops.network)
 # ... for graphs of at most this many instructions: the walk costs per node and box, and a system whose h holds a
 # network (tests/certify/test_prove.py: 2 899 boxes in 60 s with it, against about 2 000 a second without) pays more
 # than the tighter forms save.  The catalog's second-order programs have 101-600 instructions (the quadrotor: 5 163).
@@ -307,7 +308,13 @@ class NeuralBarrier(nn.Module, Barrier):
         hi = np.atleast_2d(np.asarray(hi, dtype=float))
         form = self.network_form()
         feats = features_interval(lo, hi, form.center, form.scale, form.periodic, order)
-        return mlp_interval(feats, form.weights, form.activation, order)
+        if order < CENTRED_ORDER:
+            return mlp_interval(feats, form.weights, form.activation, order)
+        # From the second order on, each layer is also bounded by its mean-value form about the box centres.
+        mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
+        centre = features_interval(mid, mid, form.center, form.scale, form.periodic, order)
+        dx = Interval(down(lo - mid), up(hi - mid))
+        return mlp_interval(feats, form.weights, form.activation, order, centre, dx)
 
     def _system_bounds(self) -> SystemBounds:
         # Built on first use and kept: the system is frozen, so its programs never change.
@@ -319,14 +326,26 @@ class NeuralBarrier(nn.Module, Barrier):
         lo = np.atleast_2d(np.asarray(lo, dtype=float))
         hi = np.atleast_2d(np.asarray(hi, dtype=float))
         net = self.network_bounds(lo, hi, order)
-        sysb = self._system_bounds()
-        sys_box = sysb(lo, hi, min(order, 2))
-        if order >= 3:
-            program = sysb.third_order()
-            tighter = (graph_ranges(program, lo, hi) if GRAPH_FORMS and program is not None
-                       and len(program.instructions) <= GRAPH_FORMS_MAX_INSTRUCTIONS else None)
-            sys_box = {**sys_box, **sysb.third(lo, hi, tighter)}
+        sys_box = self._system_third(lo, hi) if order >= 3 else self._system_bounds()(lo, hi, order)
         return below_h_bounds(net, sys_box, float(self.alpha.gamma), order)
+
+    def _system_third(self, lo: np.ndarray, hi: np.ndarray) -> dict[str, Interval]:
+        """The system's enclosures up to third order over boxes, each intersected with the graph forms' range
+        (small graphs) and with its mean-value form about the box centres."""
+        sysb = self._system_bounds()
+
+        def ranges(program, a, b):
+            small = GRAPH_FORMS and program is not None and len(program.instructions) <= GRAPH_FORMS_MAX_INSTRUCTIONS
+            return graph_ranges(program, a, b) if small else None
+
+        mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
+        box = {**sysb(lo, hi, 2, ranges(sysb.programs[2], lo, hi)),
+               **sysb.third(lo, hi, ranges(sysb.third_order(), lo, hi))}
+        at = {**sysb(mid, mid, 2), **sysb.third(mid, mid)}
+        dx = Interval(down(lo - mid), up(hi - mid))
+        for key, deriv in (("h", "grad_h"), ("grad_h", "hess_h"), ("hess_h", "third_h"), ("F", "JF"), ("JF", "hess_F")):
+            box[key] = intersect(box[key], mean_value(at[key], box[deriv], dx))
+        return box
 
     def has_third_order(self) -> bool:
         """Whether ``raw_bounds`` gives order 3 (Hessians of c_v over boxes, for the second-order form)."""

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 
 from pcbf_verify.graph import Program
-from pcbf_verify.interval import Interval, add, idot, intersect, mul, program_bounds, scale, sq, sub, twice
+from pcbf_verify.interval import Interval, add, idot, intersect, isum, mul, program_bounds, scale, sq, sub, twice
 
 NONSMOOTH_OPS = {ca.OP_FABS, ca.OP_FMIN, ca.OP_FMAX}
 
@@ -93,12 +93,16 @@ class SystemBounds:
         """Whether second-order bounds (for the mean-value form) exist."""
         return self.programs[2] is not None
 
-    def __call__(self, lo: np.ndarray, hi: np.ndarray, order: int = 1) -> dict[str, Interval]:
+    def __call__(self, lo: np.ndarray, hi: np.ndarray, order: int = 1,
+                 tighter: list[Interval] | None = None) -> dict[str, Interval]:
         """Enclosures over boxes (K, n): h (K,), and by order grad_h (K,n), F (K,k,n) = f + g v per vertex,
-        hess_h (K,n,n), JF (K,k,n,n) = dF_v/dx."""
+        hess_h (K,n,n), JF (K,k,n,n) = dF_v/dx.  ``tighter``: other enclosures of the program's outputs
+        (the graph forms' ranges) to intersect."""
         if order >= 2 and not self.smooth:
             raise ValueError("the system uses non-smooth operations; no second-order bounds")
         outs = program_bounds(self.programs[min(order, 2)], lo, hi)
+        if tighter is not None:
+            outs = [intersect(a, b) for a, b in zip(outs, tighter)]
         K, n = np.atleast_2d(lo).shape
         k = self.system.inputs.vertices.shape[0]
         res = {"h": outs[0][:, 0, 0]}
@@ -111,6 +115,12 @@ class SystemBounds:
             J = outs[4]  # (K, k*n, n)
             res["JF"] = Interval(J.lo.reshape(K, k, n, n), J.hi.reshape(K, k, n, n))
         return res
+
+
+def mean_value(at_mid: Interval, deriv: Interval, dx: Interval) -> Interval:
+    """at_mid + deriv . dx, the derivative's axis last (dx (K, n) broadcast against it)."""
+    shape = (dx.lo.shape[0],) + (1,) * (deriv.lo.ndim - 2) + (dx.lo.shape[1],)
+    return add(at_mid, isum(mul(deriv, Interval(dx.lo.reshape(shape), dx.hi.reshape(shape))), -1))
 
 
 def fgh_bounds(system, lo: np.ndarray, hi: np.ndarray) -> dict[str, Interval]:

@@ -13,7 +13,7 @@ import casadi as ca
 import numpy as np
 import torch
 
-from pcbf_verify.interval import Interval, cos, div, inv, linear, mul, sin, sub
+from pcbf_verify.interval import Interval, cos, div, intersect, inv, isum, linear, mul, sin, sub
 from pcbf_verify.interval import add as iadd
 from pcbf_verify.ops.activations import get_activation
 
@@ -166,37 +166,77 @@ def _third(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> In
     return iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY))
 
 
-def mlp_interval(feats: list[Interval], weights, activation: str, order: int) -> list[Interval]:
+def _layer(act, W, b, derivs: list[Interval], order: int) -> tuple[Interval, list[Interval]]:
+    """One hidden layer on enclosures [z, dz/dx, ...]: the pre-activation Y = W z + b, and sigma(Y)'s derivatives."""
+    Y = linear(derivs[0], W, b)
+    pre = [Y] + [linear(D, W) for D in derivs[1:order + 1]]  # JY (K,n,d), HY (K,n,n,d), TY (K,n,n,n,d)
+    return Y, pre
+
+
+def _activate(act, pre: list[Interval], order: int) -> list[Interval]:
+    """sigma(Y) and its derivatives in x from the pre-activation's (chain rule up to order 3)."""
+    acts = act.interval(pre[0], order)
+    out = [acts[0]]
+    if order >= 1:
+        JY, S1 = pre[1], acts[1]
+        out.append(mul(S1[:, None, :], JY))
+        if order >= 2:
+            HY = pre[2]
+            outer = mul(JY[:, :, None, :], JY[:, None, :, :])
+            out.append(iadd(mul(acts[2][:, None, None, :], outer), mul(S1[:, None, None, :], HY)))
+            if order >= 3:
+                out.append(_third(acts, JY, HY, pre[3]))
+    return out
+
+
+def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: int) -> list[Interval]:
+    """Intersect each enclosure over the box with the mean-value form of the next derivative:
+    D^j(x) in D^j(x0) + D^(j+1)(box) . dx (the last order keeps its natural enclosure)."""
+    out = list(box)
+    for j in range(order):
+        nxt = box[j + 1]  # (K, n, [n, ...], d): the derivative axis to contract is 1 + j
+        d = dx.lo.reshape(dx.lo.shape + (1,) * (nxt.lo.ndim - 2))
+        u = dx.hi.reshape(d.shape)
+        step = isum(mul(Interval(np.moveaxis(nxt.lo, 1 + j, 1), np.moveaxis(nxt.hi, 1 + j, 1)), Interval(d, u)), 1)
+        out[j] = intersect(box[j], iadd(centre[j], step))
+    return out
+
+
+def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
+                 centre: list[Interval] | None = None, dx: Interval | None = None) -> list[Interval]:
     """Enclosures of the output (K,), and by order its gradient (K, n), Hessian (K, n, n) and third derivatives
     (K, n, n, n), layer by layer.
 
-    ``feats`` is what ``features_interval`` returns for the same order.
+    ``feats`` is what ``features_interval`` returns for the same order.  With ``centre`` (the same at the box
+    centres) and ``dx`` (the box minus its centre, (K, n)), every layer's enclosures are intersected with
+    their mean-value forms (``_centred``), which keeps them tight on small boxes.
     """
     act = get_activation(activation)
-    z = feats[0]
-    J = feats[1] if order >= 1 else None
-    H = feats[2] if order >= 2 else None
-    T = feats[3] if order >= 3 else None
+    box = list(feats[:order + 1])
+    mid = list(centre[:order + 1]) if centre is not None else None
     for W, b in weights[:-1]:
-        Y = linear(z, W, b)
-        acts = act.interval(Y, order)
-        z = acts[0]
-        if order >= 1:
-            JY = linear(J, W)  # (K, n, d)
-            S1 = acts[1]
-            if order >= 2:
-                HY = linear(H, W)  # (K, n, n, d)
-                if order >= 3:
-                    T = _third(acts, JY, HY, linear(T, W))
-                outer = mul(JY[:, :, None, :], JY[:, None, :, :])
-                H = iadd(mul(acts[2][:, None, None, :], outer), mul(S1[:, None, None, :], HY))
-            J = mul(S1[:, None, :], JY)
+        _, pre = _layer(act, W, b, box, order)
+        if mid is not None:
+            _, pre_mid = _layer(act, W, b, mid, order)
+            pre = _centred(pre, pre_mid, dx, order)
+            mid = _activate(act, pre_mid, order)
+        box = _activate(act, pre, order)
+        if mid is not None:
+            box = _centred(box, mid, dx, order)
     W, b = weights[-1]
-    out = [linear(z, W, b)[:, 0]]
-    if order >= 1:
-        out.append(linear(J, W)[:, :, 0])
-    if order >= 2:
-        out.append(linear(H, W)[:, :, :, 0])
-    if order >= 3:
-        out.append(linear(T, W)[:, :, :, :, 0])
+    out = [linear(box[0], W, b)[:, 0]]
+    for j in range(1, order + 1):
+        out.append(linear(box[j], W)[(slice(None),) * (j + 1) + (0,)])
+    if mid is not None:
+        mids = [linear(mid[0], W, b)[:, 0]] + [linear(mid[j], W)[(slice(None),) * (j + 1) + (0,)]
+                                                for j in range(1, order + 1)]
+        out = _centred_out(out, mids, dx, order)
     return out
+
+
+def _centred_out(out: list[Interval], mids: list[Interval], dx: Interval, order: int) -> list[Interval]:
+    """``_centred`` for the scalar output: the trailing feature axis is gone."""
+    pad = [Interval(o.lo[..., None], o.hi[..., None]) for o in out]
+    padm = [Interval(o.lo[..., None], o.hi[..., None]) for o in mids]
+    res = _centred(pad, padm, dx, order)
+    return [Interval(r.lo[..., 0], r.hi[..., 0]) for r in res]

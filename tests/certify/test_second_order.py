@@ -1,0 +1,186 @@
+"""The second-order form (certify/second_order.py) and the third-order enclosures under it.
+
+Independent truth: CasADi's own derivatives of the exported barrier (ca.hessian / ca.jacobian of
+h_theta and of c_v = grad h_theta . (f + g v) + gamma h_theta), evaluated at points sampled in each
+box, must lie in the enclosures; the quadratic decision must never prove a box holding a point that
+barrier.evaluate (torch float64) shows violating, nor call a box outside that holds a point of C.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+import pytest
+import torch
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from certify.prove import prove
+from certify.second_order import available, decide_second_order, subdivisions
+from pcbf_verify.barrier import Alpha, NeuralBarrier
+from pcbf_verify.checkpoint import load_model
+from pcbf_verify.interval import Interval
+from pcbf_verify.ops import ACTIVATIONS
+from pcbf_verify.systems import get_system
+
+SETTINGS = settings(max_examples=25, deadline=None, derandomize=True, database=None,
+                    suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
+SYSTEMS = ("double_integrator", "inverted_pendulum", "dubins_car")
+POINTS = 24
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _barrier(name: str, activation: str, hidden: tuple, weight_scale: float, seed: int) -> NeuralBarrier:
+    torch.manual_seed(seed)
+    barrier = NeuralBarrier(get_system(name), hidden=hidden, activation=activation, alpha=Alpha(1.5))
+    with torch.no_grad():
+        for layer in barrier.mlp.layers:
+            layer.weight.mul_(weight_scale)
+    return barrier
+
+
+def _derivatives(barrier) -> ca.Function:
+    """x -> Hessian of h_theta (n x n) and of every c_v (stacked k n x n), from CasADi's AD."""
+    s, x = barrier.system, barrier.system.x
+    ht = barrier.casadi_expression()
+    g = ca.gradient(ht, x)
+    cv = [ca.dot(g, s.f + ca.mtimes(s.g, ca.DM(v.reshape(-1, 1)))) + barrier.alpha.gamma * ht for v in s.inputs.vertices]
+    return ca.Function("d", [x], [ca.hessian(ht, x)[0], ca.vertcat(*[ca.hessian(c, x)[0] for c in cv])])
+
+
+def _boxes(system, rng, count: int, log_width: float):
+    width = (system.hi - system.lo) * 10.0**log_width * rng.uniform(0.5, 1.0, (count, system.n))
+    centre = system.lo + (system.hi - system.lo) * rng.random((count, system.n))
+    return centre - width / 2, centre + width / 2
+
+
+def _inside(iv: Interval, value: np.ndarray, tol: float = 1e-9) -> bool:
+    slack = tol * (1.0 + np.abs(value))
+    return bool(np.all(iv.lo <= value + slack) and np.all(value - slack <= iv.hi))
+
+
+@SETTINGS
+@given(
+    name=st.sampled_from(SYSTEMS),
+    activation=st.sampled_from(sorted(ACTIVATIONS)),
+    hidden=st.sampled_from([(8,), (8, 8), (6, 6, 6)]),
+    weight_scale=st.sampled_from([0.5, 1.0, 3.0]),
+    log_width=st.floats(-3.0, 0.0),
+    seed=st.integers(0, 10_000),
+)
+def test_third_order_enclosures_contain_casadi_derivatives(name, activation, hidden, weight_scale, log_width, seed):
+    barrier = _barrier(name, activation, hidden, weight_scale, seed)
+    rng = np.random.default_rng(seed)
+    lo, hi = _boxes(barrier.system, rng, 6, log_width)
+    box = barrier.raw_bounds(lo, hi, order=3)
+    fn = _derivatives(barrier)
+    n, k = barrier.system.n, barrier.system.inputs.vertices.shape[0]
+    for b in range(len(lo)):
+        pts = lo[b] + (hi[b] - lo[b]) * rng.random((POINTS, n))
+        pts[0], pts[1] = lo[b], hi[b]
+        for p in pts:
+            hh, hc = (np.array(v) for v in fn(p))
+            assert _inside(box["hess_h_theta"][b], hh)
+            assert _inside(box["hess_c_v"][b], hc.reshape(k, n, n))
+
+
+@pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
+def test_activation_third_derivative_encloses_casadi(activation):
+    act = ACTIVATIONS[activation]
+    z = ca.SX.sym("z")
+    third = ca.Function("t", [z], [ca.jacobian(ca.jacobian(ca.jacobian(act.casadi(z), z), z), z)])
+    rng = np.random.default_rng(0)
+    lo = rng.uniform(-30, 30, 200)
+    hi = lo + 10.0 ** rng.uniform(-6, 1.5, 200)
+    enc = act.interval(Interval(lo, hi), 3)[3]
+    for i in range(len(lo)):
+        for y in np.linspace(lo[i], hi[i], 7):
+            v = float(third(y))
+            assert enc.lo[i] - 1e-12 <= v <= enc.hi[i] + 1e-12, (activation, lo[i], hi[i], y, v)
+
+
+def test_centred_network_enclosures_are_tighter_on_small_boxes():
+    barrier = _barrier("inverted_pendulum", "tanh", (16, 16), 1.0, 3)
+    rng = np.random.default_rng(3)
+    lo, hi = _boxes(barrier.system, rng, 40, -2.0)
+    form = barrier.network_form()
+    from pcbf_verify.ops.network import features_interval, mlp_interval
+
+    plain = mlp_interval(features_interval(lo, hi, form.center, form.scale, form.periodic, 3), form.weights,
+                         form.activation, 3)
+    centred = barrier.network_bounds(lo, hi, 3)
+    for a, b in zip(plain, centred):
+        assert np.all(b.lo >= a.lo - 1e-12) and np.all(b.hi <= a.hi + 1e-12)
+    assert np.median(centred[3].hi - centred[3].lo) <= np.median(plain[3].hi - plain[3].lo)
+    assert np.median(centred[2].hi - centred[2].lo) < 0.5 * np.median(plain[2].hi - plain[2].lo)
+
+
+@SETTINGS
+@given(
+    name=st.sampled_from(SYSTEMS),
+    activation=st.sampled_from(sorted(ACTIVATIONS)),
+    weight_scale=st.sampled_from([1.0, 3.0]),
+    log_width=st.floats(-3.0, -0.5),
+    level=st.sampled_from([0.0, -0.1]),
+    seed=st.integers(0, 10_000),
+)
+def test_quadratic_decisions_hold_on_sampled_points(name, activation, weight_scale, log_width, level, seed):
+    barrier = _barrier(name, activation, (8, 8), weight_scale, seed)
+    rng = np.random.default_rng(seed)
+    lo, hi = _boxes(barrier.system, rng, 64, log_width)
+    lo, hi = np.maximum(lo, barrier.system.lo), np.minimum(hi, barrier.system.hi)
+    margin = 0.0
+    proved, outside, bound = decide_second_order(barrier, lo, hi, margin, level)
+    assert not np.any(proved & outside)
+    n = barrier.system.n
+    for b in range(len(lo)):
+        pts = lo[b] + (hi[b] - lo[b]) * rng.random((400, n))
+        ev = barrier.evaluate(pts)
+        inside = ev["h_theta"] >= level
+        if outside[b]:
+            assert not inside.any()
+        if proved[b] and inside.any():
+            assert ev["c"][inside].min() > margin
+            assert ev["c"][inside].min() >= bound[b] - 1e-9
+
+
+def test_a_violating_box_is_never_proved():
+    # h itself on the double integrator is not a barrier: where x2 > 0 near x = L no input keeps h >= 0.
+    barrier = _barrier("double_integrator", "tanh", (8,), 1e-6, 0)  # h - (tiny)^2: h itself, a network form
+    rng = np.random.default_rng(1)
+    pts = barrier.system.lo + (barrier.system.hi - barrier.system.lo) * rng.random((20_000, 2))
+    ev = barrier.evaluate(pts)
+    bad = pts[(ev["h_theta"] >= 0) & (ev["c"] < 0)][:50]
+    assert len(bad) > 10
+    for half in (1e-4, 1e-2, 0.3):
+        proved, _, _ = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0)
+        assert not proved.any()
+
+
+def test_subdivisions_and_availability():
+    assert [subdivisions(n) for n in (1, 2, 3, 4, 6, 7)] == [8, 8, 4, 2, 2, 0]
+    assert available(_barrier("double_integrator", "tanh", (4,), 1.0, 0))
+    assert not available(_barrier("quadrotor", "tanh", (4,), 1.0, 0))  # 12 states: 2^12 sub-boxes
+
+
+def test_committed_model_proves_with_fewer_boxes():
+    barrier = load_model(ROOT / "reports/double_integrator/model.pt").barrier
+    with_form = prove(barrier)
+    without = prove(barrier, second_order=False)
+    assert with_form.status == without.status == "passed"
+    assert with_form.figures["boxes_evaluated"] < 0.7 * without.figures["boxes_evaluated"]
+    assert with_form.figures["c_lower_bound"] > 0
+
+
+def test_the_form_decides_boxes_on_random_networks():
+    # Not vacuous: on small boxes of random barriers the quadratic models prove and exclude a good share.
+    counts = np.zeros(3)
+    for name in SYSTEMS:
+        barrier = _barrier(name, "tanh", (8, 8), 1.0, 1)
+        rng = np.random.default_rng(1)
+        lo, hi = _boxes(barrier.system, rng, 64, -2.0)
+        proved, outside, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
+        counts += [proved.sum(), outside.sum(), len(lo)]
+    assert counts[0] > 0.1 * counts[2] and counts[1] > 0.1 * counts[2]
