@@ -10,6 +10,8 @@ term is small, so c > 0 on C with room (the checks below prove it, they do not a
     .venv/bin/python -m benchmarks.bench_prover --dims 2 3 4 6 --widths 16 32 64 --seconds 120
     .venv/bin/python -m benchmarks.bench_prover --append --models --dims 6 --widths 32 --seconds 300
     .venv/bin/python -m benchmarks.bench_prover --append --dims 2 3 4 6 --widths 32 --workers 1 2 --seconds 120
+    .venv/bin/python -m benchmarks.bench_prover --append --models --dims 3 4 --widths 16 --seconds 60 \
+        --bounds linear+interval second+linear+interval
 
 With ``--workers``, each case runs as Dask proof subtrees (``certify.distributed.prove_distributed``) on a local
 cluster of each given size, instead of in-process; the cluster is started before the clock starts.
@@ -83,18 +85,27 @@ def chain_barrier(n: int, width: int, seed: int = 0, activation: str = "tanh") -
     return barrier
 
 
-def run_case(n: int, width: int, linear: bool, seconds: float, session=None, workers: int | None = None) -> dict:
+# The bound forms compared: name -> (linear bounds, second-order form); the gap split goes with the linear bounds.
+KINDS = {"interval": (False, False), "linear+interval": (True, False), "second+linear+interval": (True, True)}
+
+
+def _forms(kind: str) -> dict:
+    linear, second = KINDS[kind]
+    return {"linear": linear, "second_order": second, "split": "gap" if linear else "widest"}
+
+
+def run_case(n: int, width: int, kind: str, seconds: float, session=None, workers: int | None = None) -> dict:
     barrier = chain_barrier(n, width)
-    split = "gap" if linear else "widest"
+    forms = _forms(kind)
     start = time.perf_counter()
     if session is None:
-        res = prove(barrier, max_seconds=seconds, max_boxes=50_000_000, linear=linear, split=split)
+        res = prove(barrier, max_seconds=seconds, max_boxes=50_000_000, **forms)
     else:
-        res = prove_distributed(barrier, session=session, max_seconds=seconds, max_boxes=50_000_000, linear=linear,
-                                split=split)
+        res = prove_distributed(barrier, session=session, max_seconds=seconds, max_boxes=50_000_000, **forms)
     wall = time.perf_counter() - start
     f = res.figures
-    return {"n": n, "width": width, "workers": workers, "bounds": "linear+interval" if linear else "interval", "split": split,
+    split = forms["split"]
+    return {"n": n, "width": width, "workers": workers, "bounds": kind, "split": split,
             "status": res.status, "boxes": f.get("boxes_evaluated"), "seconds": round(wall, 2),
             "max_depth": f.get("max_depth"), "c_lower_bound": f.get("c_lower_bound"),
             "undecided_volume_fraction": (f["undecided_volume"] / f["state_volume"]) if "undecided_volume" in f else None}
@@ -103,15 +114,15 @@ def run_case(n: int, width: int, linear: bool, seconds: float, session=None, wor
 MODELS = ("reports/double_integrator/model.pt", "reports/inverted_pendulum/model.pt")
 
 
-def run_model(path: str, linear: bool, seconds: float) -> dict:
-    """The committed model's proof (as pcbf-certify runs it), intervals alone or with linear bounds."""
+def run_model(path: str, kind: str, seconds: float) -> dict:
+    """The committed model's proof (as pcbf-certify runs it, with all forms), or with fewer bound forms."""
     barrier = load_model(path).barrier
-    split = "gap" if linear else "widest"
+    forms = _forms(kind)
     start = time.perf_counter()
-    res = prove(barrier, max_seconds=seconds, linear=linear, split=split)
+    res = prove(barrier, max_seconds=seconds, **forms)
     f = res.figures
-    return {"model": path, "n": barrier.system.n, "width": list(barrier.hidden), "bounds": "linear+interval" if linear
-            else "interval", "split": split, "status": res.status, "boxes": f.get("boxes_evaluated"),
+    return {"model": path, "n": barrier.system.n, "width": list(barrier.hidden), "bounds": kind,
+            "split": forms["split"], "status": res.status, "boxes": f.get("boxes_evaluated"),
             "seconds": round(time.perf_counter() - start, 2), "max_depth": f.get("max_depth"),
             "c_lower_bound": f.get("c_lower_bound")}
 
@@ -149,7 +160,7 @@ def main() -> None:
     p.add_argument("--append", action="store_true", help="add to the results already in --out")
     p.add_argument("--workers", type=int, nargs="+", default=None,
                    help="run each case as Dask subtrees on local clusters of these sizes (default: in-process)")
-    p.add_argument("--bounds", choices=("both", "interval", "linear"), default="both")
+    p.add_argument("--bounds", choices=("all", *KINDS), nargs="+", default=["all"])
     args = p.parse_args()
     info = machine()
     out = Path(args.out)
@@ -158,13 +169,13 @@ def main() -> None:
         data = {"runs": [{"machine": data["machine"], "budget_seconds": data["budget_seconds"], "rows": data["rows"]}]}
     data["machine"] = info
     rows = []
-    kinds = {"both": (False, True), "interval": (False,), "linear": (True,)}[args.bounds]
+    kinds = list(KINDS) if "all" in args.bounds else args.bounds
     for workers in args.workers or [None]:
         with open_session(ClusterSpec(workers=workers) if workers else None) as session:
             for n in args.dims:
                 for width in args.widths:
-                    for linear in kinds:
-                        row = run_case(n, width, linear, args.seconds, session, workers)
+                    for kind in kinds:
+                        row = run_case(n, width, kind, args.seconds, session, workers)
                         rows.append(row)
                         print(json.dumps(row), flush=True)
     if rows:
@@ -172,8 +183,8 @@ def main() -> None:
     if args.models:
         data["models"] = []
         for path in MODELS:
-            for linear in (False, True):
-                data["models"].append(run_model(path, linear, max(args.seconds, 120.0)))
+            for kind in KINDS:
+                data["models"].append(run_model(path, kind, max(args.seconds, 120.0)))
                 print(json.dumps(data["models"][-1]), flush=True)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.with_suffix(".json").write_text(json.dumps(data, indent=2) + "\n")

@@ -4,9 +4,9 @@ For each model: the proof's leaves by depth (log2 of X's area over the box's), t
 boundary of C (points projected onto h_theta = 0 by Newton steps), and the box counts of two
 *unsound* what-if decisions layered over the prover's own (each only decides boxes the prover left):
 
-- ``second order``: c_v - lam (h_theta - level) >= 0 by its exact second-order Taylor polynomial at the
-  box centre (finite differences, no remainder), minimized over the box with a Gershgorin-separable bound;
-  h_theta < level likewise.  An ideal second-order bound form can do no better than this without a remainder.
+- ``ideal second order``: the exact second-order Taylor polynomials of c_v and h_theta at the box centre
+  (finite differences, no remainder) decide it, minimized on a 25^n lattice of the box: what a perfect
+  second-order form (certify/second_order.py is a sound one) could reach.
 - ``sampled``: 400 uniform samples per box decide it (the floor no sound bound can beat).
 
 Neither is used by the prover; they bound what a tighter sound form could reach.
@@ -25,7 +25,6 @@ from benchmarks.machine import machine, machine_line, write_results
 from pcbf_verify.checkpoint import load_model
 
 MODELS = ("reports/double_integrator/model.pt", "reports/inverted_pendulum/model.pt")
-LAMBDA_FACTORS = (0.0, 0.5, 1.0, 2.0)
 
 
 def _taylor2(fun, X: np.ndarray, eps: np.ndarray):
@@ -44,32 +43,27 @@ def _taylor2(fun, X: np.ndarray, eps: np.ndarray):
     return f0, g, H
 
 
-def _separable_min(g: np.ndarray, H: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """min over |dx| <= r of g.dx + dx'H dx / 2, with off-diagonal terms moved onto the diagonal (Gershgorin)."""
-    Q = H * r[:, :, None] * r[:, None, :]
-    gs = g * r
-    diag = np.einsum("kii->ki", Q)
-    d = diag - (np.abs(Q).sum(axis=2) - np.abs(diag))
-    ends = -np.abs(gs) + 0.5 * d
-    inner = np.where((d > 0) & (np.abs(gs) < d), -gs**2 / (2 * np.where(d > 0, d, 1.0)), np.inf)
-    return np.minimum(ends, inner).sum(axis=1)
-
-
-def _second_order(barrier, lo, hi, level: float):
+def _second_order(barrier, lo, hi, level: float, grid: int = 25):
+    """Decide boxes by the exact second-order Taylor polynomials of c_v and h_theta at the centre (no remainder),
+    minimized on a grid^n lattice of the box: what a perfect second-order form could decide."""
     X, r = 0.5 * (lo + hi), 0.5 * (hi - lo)
+    n = X.shape[1]
     eps = (barrier.system.hi - barrier.system.lo) * 1e-5
     vertex = np.argmax(barrier.evaluate(X)["c_v"], axis=1)
     rows = np.arange(len(X))
     c0, gc, Hc = _taylor2(lambda Z: barrier.evaluate(Z)["c_v"][rows, vertex], X, eps)
     h0, gh, Hh = _taylor2(lambda Z: barrier.evaluate(Z)["h_theta"], X, eps)
-    outside = h0 - _separable_min(-gh, -Hh, r) < level
-    lam0 = np.maximum(np.einsum("ki,ki->k", gc, gh) / np.maximum((gh * gh).sum(axis=1), 1e-300), 0.0)
-    best = np.full(len(X), -np.inf)
-    for factor in LAMBDA_FACTORS:
-        lam = factor * lam0
-        best = np.maximum(best, c0 - lam * (h0 - level)
-                          + _separable_min(gc - lam[:, None] * gh, Hc - lam[:, None, None] * Hh, r))
-    return ~outside & (best > 0), outside
+    axis = np.linspace(-1.0, 1.0, grid)
+    T = np.stack(np.meshgrid(*[axis] * n, indexing="ij"), axis=-1).reshape(-1, n)
+    D = T[None] * r[:, None, :]
+
+    def model(f0, g, H):
+        return f0[:, None] + np.einsum("kmi,ki->km", D, g) + 0.5 * np.einsum("kmi,kij,kmj->km", D, H, D)
+
+    cq, hq = model(c0, gc, Hc), model(h0, gh, Hh)
+    inside = hq >= level
+    outside = ~inside.any(axis=1)
+    return ~outside & (np.where(inside, cq, np.inf).min(axis=1) > 0), outside
 
 
 def _sampled(barrier, lo, hi, level: float, rng):
@@ -122,6 +116,7 @@ def study(path: str) -> dict:
     barrier = load_model(path).barrier
     rng = np.random.default_rng(0)
     base = prove_module.prove(barrier)
+    first = prove_module.prove(barrier, second_order=False)
     leaves = np.concatenate([base.artifacts["proved"], base.artifacts["outside"]])
     width = (leaves[:, 1] - leaves[:, 0]) / (barrier.system.hi - barrier.system.lo)
     depth = np.round(-np.log2(width).sum(axis=1)).astype(int)
@@ -132,6 +127,7 @@ def study(path: str) -> dict:
         "model": path,
         "status": base.status,
         "boxes": base.figures["boxes_evaluated"],
+        "boxes_without_second_order": first.figures["boxes_evaluated"],
         "leaves_by_depth": {int(d): int(k) for d, k in zip(*np.unique(depth, return_counts=True))},
         "boundary_points": int(len(c_edge)),
         "boundary_c_min": float(c_edge.min()),
@@ -146,10 +142,11 @@ def _markdown(info: dict, rows: list) -> str:
     lines = [f"# Where the proof's boxes go ({machine_line(info)})", "",
              "Written by `benchmarks/prover_anatomy.py` (see its docstring: the two what-if decisions are unsound "
              "and only bound what a tighter sound form could save).", "",
-             "| model | boxes | min c on ∂C | 0.1 % / 1 % quantile of c on ∂C | ideal second order (no remainder) "
-             "| sampled decisions |", "|---|---|---|---|---|---|"]
+             "| model | boxes (all forms) | without the second-order form | min c on ∂C | 0.1 % / 1 % quantile of c "
+             "on ∂C | ideal second order (no remainder) | sampled decisions |", "|---|---|---|---|---|---|---|"]
     for r in rows:
-        lines.append(f"| {r['model']} | {r['boxes']} | {r['boundary_c_min']:.2g} | {r['boundary_c_q001']:.2g} / "
+        lines.append(f"| {r['model']} | {r['boxes']} | {r['boxes_without_second_order']} | {r['boundary_c_min']:.2g} | "
+                     f"{r['boundary_c_q001']:.2g} / "
                      f"{r['boundary_c_q01']:.2g} | {r['second_order_boxes']} | {r['sampled_boxes']} |")
     lines += ["", "Leaves by depth (log2 of X's area over the leaf's; the first grid is depth 10):", ""]
     for r in rows:
