@@ -244,7 +244,8 @@ def prove(
         return error_result("proof", exc, 0.0)
     figures, artifacts = _proof_figures(barrier, search, region, float(margin), float(level))
     figures.update(mean_value_form=bool(mean_value), split_rule=settings.split,
-                   linear_bounds=bool(settings.linear and barrier.linear_bounds(lo[None], lo[None]) is not None))
+                   linear_bounds=bool(settings.linear and barrier.linear_bounds(lo[None], lo[None]) is not None),
+                   second_order_form=bool(settings.second_order and mean_value and second_order_available(barrier)))
     return CheckResult(
         name="proof",
         status=_status(search, figures),
