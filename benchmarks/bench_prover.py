@@ -85,13 +85,15 @@ def chain_barrier(n: int, width: int, seed: int = 0, activation: str = "tanh") -
     return barrier
 
 
-# The bound forms compared: name -> (linear bounds, second-order form); the gap split goes with the linear bounds.
-KINDS = {"interval": (False, False), "linear+interval": (True, False), "second+linear+interval": (True, True)}
+# The bound forms compared: name -> (linear bounds, second-order form, its Hessians' mean-value forms); the gap
+# split goes with the linear bounds.  The default of pcbf-certify is "second+linear+interval".
+KINDS = {"interval": (False, False, False), "linear+interval": (True, False, False),
+         "second+linear+interval": (True, True, False), "fourth+second+linear+interval": (True, True, True)}
 
 
 def _forms(kind: str) -> dict:
-    linear, second = KINDS[kind]
-    return {"linear": linear, "second_order": second, "split": "gap" if linear else "widest"}
+    linear, second, fourth = KINDS[kind]
+    return {"linear": linear, "second_order": second, "fourth_order": fourth, "split": "gap" if linear else "widest"}
 
 
 def run_case(n: int, width: int, kind: str, seconds: float, session=None, workers: int | None = None) -> dict:

@@ -19,7 +19,7 @@ import numpy as np
 from certify.interval import barrier_bounds, has_second_order, raw_bounds
 from certify.results import CheckResult, Counterexample
 from certify.second_order import available as second_order_available
-from certify.second_order import decide_second_order
+from certify.second_order import decide_second_order, fourth_available
 from certify.search import Budget, Decision, Region, box_list, boxes_volume, branch_and_bound, stack_boxes
 from pcbf_verify.errors import InputError
 from pcbf_verify.graph import UnsupportedOperation
@@ -36,7 +36,8 @@ class ProofSettings:
 
     ``linear`` adds linear bounds (Barrier.linear_bounds) to the interval forms; ``split`` picks the axis
     ("gap": where the linear bound's sides diverge most; "widest": the widest scaled side); ``second_order``
-    adds the quadratic models of ``certify.second_order`` where the barrier has third-order enclosures.
+    adds the quadratic models of ``certify.second_order`` where the barrier has third-order enclosures;
+    ``fourth_order`` bounds their Hessians by mean-value forms too (fewer boxes, about 2.5 times the time).
     """
 
     max_boxes: int = 2_000_000
@@ -47,6 +48,7 @@ class ProofSettings:
     linear: bool = True
     split: str = "gap"
     second_order: bool = True
+    fourth_order: bool = False
 
     @classmethod
     def with_overrides(cls, settings: ProofSettings | None, overrides: dict) -> ProofSettings:
@@ -118,7 +120,8 @@ def _gap_axis(band: np.ndarray, rad: np.ndarray, free_scale: np.ndarray) -> np.n
 
 
 def decide_condition(barrier, margin: float, level: float, mean_value: bool, linear: bool = True,
-                      split: str = "gap", free_scale: np.ndarray | None = None, second_order: bool = False):
+                      split: str = "gap", free_scale: np.ndarray | None = None, second_order: bool = False,
+                      fourth_order: bool = False):
     """Return the decision function of ``prove``: outside C, proved, or a counterexample.
 
     Passes, each on the boxes the previous one left: the natural form of h_theta alone (far
@@ -175,7 +178,7 @@ def decide_condition(barrier, margin: float, level: float, mean_value: bool, lin
             rest = rest[~(outside[rest] | proved[rest])]
             if second_order and len(rest):
                 # The quadratic models last, on what the linear bounds left (they cost the most per box).
-                pr3, out3, low3 = decide_second_order(barrier, lo[rest], hi[rest], margin, level)
+                pr3, out3, low3 = decide_second_order(barrier, lo[rest], hi[rest], margin, level, fourth_order)
                 outside[rest[out3]] = True
                 proved[rest[pr3]] = True
                 lower[rest[pr3]] = np.maximum(lower[rest[pr3]], low3[pr3])
@@ -191,7 +194,8 @@ def condition_decider(barrier, margin: float, level: float, settings: ProofSetti
     lo, hi = proof_box(barrier.system)
     mean_value = settings.mean_value and has_second_order(barrier)
     second = settings.second_order and mean_value and second_order_available(barrier)
-    return decide_condition(barrier, margin, level, mean_value, settings.linear, settings.split, hi - lo, second)
+    return decide_condition(barrier, margin, level, mean_value, settings.linear, settings.split, hi - lo, second,
+                            settings.fourth_order)
 
 
 def skipped_result(name: str, barrier, what: str) -> CheckResult:
@@ -245,7 +249,9 @@ def prove(
     figures, artifacts = _proof_figures(barrier, search, region, float(margin), float(level))
     figures.update(mean_value_form=bool(mean_value), split_rule=settings.split,
                    linear_bounds=bool(settings.linear and barrier.linear_bounds(lo[None], lo[None]) is not None),
-                   second_order_form=bool(settings.second_order and mean_value and second_order_available(barrier)))
+                   second_order_form=bool(settings.second_order and mean_value and second_order_available(barrier)),
+                   hessian_mean_value=bool(settings.second_order and settings.fourth_order and mean_value
+                                           and second_order_available(barrier) and fourth_available(barrier)))
     return CheckResult(
         name="proof",
         status=_status(search, figures),

@@ -25,9 +25,11 @@ import itertools
 
 import numpy as np
 
-from pcbf_verify.interval import Interval, add, down, idot, isum, mul, scale, sub, up
+from pcbf_verify.bounds import mean_value
+from pcbf_verify.interval import Interval, add, down, idot, intersect, isum, mul, scale, sub, up
 
 MAX_SUBBOXES = 64  # sub-boxes per box: 8^2, 4^3, 2^6; above 6 states the form is not used
+MAX_FOURTH_ORDER_DIM = 3  # up to here the Hessians over a box are also bounded by their mean-value forms
 _LAMBDA_SCALES = (0.5, 1.0, 2.0)
 
 
@@ -80,27 +82,46 @@ def _linear_min(G: Interval, Y: Interval) -> np.ndarray:
 CHUNK_ELEMENTS = 2_000_000  # boxes per chunk x n^3 x widest layer: the third derivatives' arrays stay ~100 MB
 
 
-def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float):
+def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float, fourth: bool = False):
     """Return (proved, outside, bound) for boxes (K, n) by the quadratic models (see the module docstring).
 
     ``bound`` is the smallest proved lower bound of c over the box's proved sub-boxes (NaN where not proved).
-    Boxes go in chunks, so the third derivatives (K x n^3 per neuron) stay bounded in memory.
+    ``fourth`` also bounds the Hessians over each box by their mean-value forms (fourth derivatives; up to
+    MAX_FOURTH_ORDER_DIM states): on the committed models 7-9 % fewer boxes for about 2.5 times the time.
+    Boxes go in chunks, so the derivative tensors (K x n^3 or n^4 per neuron) stay bounded in memory.
     """
     K, n = lo.shape
+    fourth = fourth and fourth_available(barrier)
     width = max((W.shape[0] for W, _ in barrier.network_form().weights), default=1)
-    chunk = max(1, CHUNK_ELEMENTS // (n**3 * width))
-    parts = [_decide(barrier, lo[i:i + chunk], hi[i:i + chunk], margin, level) for i in range(0, K, chunk)]
+    chunk = max(1, CHUNK_ELEMENTS // (n ** (4 if fourth else 3) * width))
+    parts = [_decide(barrier, lo[i:i + chunk], hi[i:i + chunk], margin, level, fourth) for i in range(0, K, chunk)]
     if not parts:
         return np.zeros(0, bool), np.zeros(0, bool), np.zeros(0)
     return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
 
 
-def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float):
+def fourth_available(barrier) -> bool:
+    """Whether the Hessians' mean-value forms can be used: fourth-order enclosures and n small enough."""
+    return barrier.system.n <= MAX_FOURTH_ORDER_DIM and barrier.has_fourth_order()
+
+
+def _hessians(barrier, lo: np.ndarray, hi: np.ndarray, mid: np.ndarray, fourth: bool):
+    """Enclosures at the centres (order 2, and 3 when used) and the Hessians of h_theta and c_v over the boxes:
+    natural (order 3), and with ``fourth`` also intersected with their mean-value forms (order 4)."""
+    if not fourth:
+        return barrier.raw_bounds(mid, mid, order=2), barrier.raw_bounds(lo, hi, order=3)
+    at, box = barrier.raw_bounds(mid, mid, order=3), barrier.raw_bounds(lo, hi, order=4)
+    dx = Interval(down(lo - mid), up(hi - mid))
+    box["hess_h_theta"] = intersect(box["hess_h_theta"], mean_value(at["hess_h_theta"], box["third_h_theta"], dx))
+    box["hess_c_v"] = intersect(box["hess_c_v"], mean_value(at["hess_c_v"], box["third_c_v"], dx))
+    return at, box
+
+
+def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float, fourth: bool):
     K, n = lo.shape
     m = subdivisions(n)
     mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
-    at = barrier.raw_bounds(mid, mid, order=2)
-    box = barrier.raw_bounds(lo, hi, order=3)
+    at, box = _hessians(barrier, lo, hi, mid, fourth)
     E = _edges(lo, hi, mid, m)
     cells = np.array(list(itertools.product(range(m), repeat=n)))  # (S, n)
     axes = np.arange(n)

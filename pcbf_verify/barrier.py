@@ -326,12 +326,12 @@ class NeuralBarrier(nn.Module, Barrier):
         lo = np.atleast_2d(np.asarray(lo, dtype=float))
         hi = np.atleast_2d(np.asarray(hi, dtype=float))
         net = self.network_bounds(lo, hi, order)
-        sys_box = self._system_third(lo, hi) if order >= 3 else self._system_bounds()(lo, hi, order)
+        sys_box = self._system_third(lo, hi, order >= 4) if order >= 3 else self._system_bounds()(lo, hi, order)
         return below_h_bounds(net, sys_box, float(self.alpha.gamma), order)
 
-    def _system_third(self, lo: np.ndarray, hi: np.ndarray) -> dict[str, Interval]:
-        """The system's enclosures up to third order over boxes, each intersected with the graph forms' range
-        (small graphs) and with its mean-value form about the box centres."""
+    def _system_third(self, lo: np.ndarray, hi: np.ndarray, fourth: bool = False) -> dict[str, Interval]:
+        """The system's enclosures up to third order (``fourth``: fourth) over boxes, each intersected with the graph
+        forms' range (small graphs) and with its mean-value form about the box centres."""
         sysb = self._system_bounds()
 
         def ranges(program, a, b):
@@ -342,14 +342,22 @@ class NeuralBarrier(nn.Module, Barrier):
         box = {**sysb(lo, hi, 2, ranges(sysb.programs[2], lo, hi)),
                **sysb.third(lo, hi, ranges(sysb.third_order(), lo, hi))}
         at = {**sysb(mid, mid, 2), **sysb.third(mid, mid)}
+        pairs = [("h", "grad_h"), ("grad_h", "hess_h"), ("hess_h", "third_h"), ("F", "JF"), ("JF", "hess_F")]
+        if fourth:
+            box.update(sysb.fourth(lo, hi, ranges(sysb.fourth_order(), lo, hi)))
+            pairs += [("third_h", "fourth_h"), ("hess_F", "third_F")]
         dx = Interval(down(lo - mid), up(hi - mid))
-        for key, deriv in (("h", "grad_h"), ("grad_h", "hess_h"), ("hess_h", "third_h"), ("F", "JF"), ("JF", "hess_F")):
+        for key, deriv in pairs:
             box[key] = intersect(box[key], mean_value(at[key], box[deriv], dx))
         return box
 
     def has_third_order(self) -> bool:
         """Whether ``raw_bounds`` gives order 3 (Hessians of c_v over boxes, for the second-order form)."""
         return self._system_bounds().third_order() is not None
+
+    def has_fourth_order(self) -> bool:
+        """Whether ``raw_bounds`` gives order 4 (third derivatives of c_v, to tighten the Hessians)."""
+        return self.has_third_order() and self._system_bounds().fourth_order() is not None
 
     def has_second_order(self) -> bool:
         return self._system_bounds().smooth

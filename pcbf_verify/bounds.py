@@ -55,6 +55,7 @@ class SystemBounds:
         second = [h, gh, ca.horzcat(*F), ca.densify(ca.jacobian(gh, x)), ca.vertcat(*[ca.densify(ca.jacobian(Fv, x)) for Fv in F])]
         self.programs[2] = _second_order_program("sys2", x, second, system.function)
         self._third: Program | None | bool = False  # built on first use (third_order)
+        self._fourth: Program | None | bool = False  # built on first use (fourth_order)
 
     def third_order(self) -> Program | None:
         """The program of the third derivatives of h (n*n, n) and the second of each F_v (k*n*n, n); None when
@@ -70,6 +71,35 @@ class SystemBounds:
             self._third = (_second_order_program("sys3", x, [t_h, ca.vertcat(*hf)], self.system.function)
                            if self.smooth else None)
         return self._third
+
+    def fourth_order(self) -> Program | None:
+        """The program of the fourth derivatives of h (n^3, n) and the third of each F_v (k*n^3, n), or None."""
+        if self._fourth is False:
+            x, n = self.system.x, self.system.n
+            hess = ca.densify(ca.jacobian(self.system.grad_h, x))
+            third = ca.vertcat(*[ca.densify(ca.jacobian(hess[:, i], x))[j, k]
+                                 for i in range(n) for j in range(n) for k in range(n)])
+            rows = []
+            for Fv in vertex_fields(self.system):
+                second = ca.vertcat(*[ca.densify(ca.hessian(Fv[i], x)[0])[a, b]
+                                      for i in range(n) for a in range(n) for b in range(n)])
+                rows.append(ca.densify(ca.jacobian(second, x)))
+            outputs = [ca.densify(ca.jacobian(third, x)), ca.vertcat(*rows)]
+            self._fourth = _second_order_program("sys4", x, outputs, self.system.function) if self.smooth else None
+        return self._fourth
+
+    def fourth(self, lo: np.ndarray, hi: np.ndarray, tighter: list[Interval] | None = None) -> dict[str, Interval]:
+        """Enclosures over boxes: fourth_h (K,n,n,n,n) and third_F (K,k,n,n,n,n), [v, i, a, b, c]."""
+        program = self.fourth_order()
+        if program is None:
+            raise ValueError("the system has no fourth-order bounds")
+        q_h, tf = program_bounds(program, lo, hi)
+        if tighter is not None:
+            q_h, tf = intersect(q_h, tighter[0]), intersect(tf, tighter[1])
+        K, n = np.atleast_2d(lo).shape
+        k = self.system.inputs.vertices.shape[0]
+        return {"fourth_h": Interval(q_h.lo.reshape(K, n, n, n, n), q_h.hi.reshape(K, n, n, n, n)),
+                "third_F": Interval(tf.lo.reshape(K, k, n, n, n, n), tf.hi.reshape(K, k, n, n, n, n))}
 
     def third(self, lo: np.ndarray, hi: np.ndarray, tighter: list[Interval] | None = None) -> dict[str, Interval]:
         """Enclosures over boxes (K, n): third_h (K,n,n,n) and hess_F (K,k,n,n,n), [v, i, a, b] = d2 F_v,i / dx_a dx_b.
@@ -153,7 +183,46 @@ def below_h_bounds(net: list[Interval], sysb: dict[str, Interval], gamma: float,
         res["hess_h_theta"] = Ht
     if order >= 3:
         res["hess_c_v"] = _hess_c_v(net, sysb, res, gamma)
+    if order >= 4:
+        res["third_c_v"] = _third_c_v(net, sysb, res, gamma)
     return res
+
+
+def _perm(X: Interval, axes: tuple) -> Interval:
+    return Interval(X.lo.transpose(axes), X.hi.transpose(axes))
+
+
+def _third_c_v(net: list[Interval], sysb: dict[str, Interval], res: dict[str, Interval], gamma: float) -> Interval:
+    """The third derivatives (K, k, n, n, n) of c_v, from fourth derivatives of h_theta and third of F_v.
+
+    d3 c_v / da db dc = sum_i [Q_iabc F_i + T_iab JF_ic + T_iac JF_ib + T_ibc JF_ia
+                               + H_ia HF_ibc + H_ib HF_iac + H_ic HF_iab + g_i TF_iabc] + gamma T_abc.
+    """
+    N, JN, HN, TN, QN = net[:5]
+    J = [JN[(slice(None),) + tuple(slice(None) if j == p else None for j in range(4))] for p in range(4)]
+
+    def h_at(p, q):
+        return HN[(slice(None),) + tuple(slice(None) if j in (p, q) else None for j in range(4))]
+
+    def t_at(t):
+        return TN[(slice(None),) + tuple(slice(None) if j in t else None for j in range(4))]
+
+    jt = add(add(mul(J[0], t_at((1, 2, 3))), mul(J[1], t_at((0, 2, 3)))),
+             add(mul(J[2], t_at((0, 1, 3))), mul(J[3], t_at((0, 1, 2)))))
+    hh = add(add(mul(h_at(0, 1), h_at(2, 3)), mul(h_at(0, 2), h_at(1, 3))), mul(h_at(0, 3), h_at(1, 2)))
+    half = add(mul(N[:, None, None, None, None], QN), add(jt, hh))  # D4(N^2) / 2
+    Q = sub(sysb["fourth_h"], twice(half))  # (K, n, n, n, n) of h_theta
+    T, H, g = res["third_h_theta"], res["hess_h_theta"], res["grad"]
+    F, JF, HF, TF = sysb["F"], sysb["JF"], sysb["hess_F"], sysb["third_F"]
+    out = idot(Q[:, None], F[:, :, :, None, None, None], axis=2)  # (K, k, n, n, n)
+    # T_iab JF_ic and its two index rotations
+    TJ = idot(T[:, None, :, :, :, None], JF[:, :, :, None, None, :], axis=2)  # [v, a, b, c]
+    out = add(out, add(add(TJ, _perm(TJ, (0, 1, 2, 4, 3))), _perm(TJ, (0, 1, 4, 3, 2))))
+    # H_ia HF_ibc and its rotations
+    HH = idot(H[:, None, :, :, None, None], HF[:, :, :, None, :, :], axis=2)  # [v, a, b, c]
+    out = add(out, add(add(HH, _perm(HH, (0, 1, 3, 2, 4))), _perm(HH, (0, 1, 4, 3, 2))))
+    out = add(out, idot(g[:, None, :, None, None, None], TF, axis=2))
+    return add(out, scale(T, gamma)[:, None])
 
 
 def _hess_c_v(net: list[Interval], sysb: dict[str, Interval], res: dict[str, Interval], gamma: float) -> Interval:
@@ -167,6 +236,7 @@ def _hess_c_v(net: list[Interval], sysb: dict[str, Interval], res: dict[str, Int
     half = add(add(mul(N[:, None, None, None], TN), mul(JN[:, :, None, None], HN[:, None, :, :])),
                add(mul(JN[:, None, :, None], HN[:, :, None, :]), mul(JN[:, None, None, :], HN[:, :, :, None])))
     T = sub(sysb["third_h"], twice(half))  # (K, n, n, n)
+    res["third_h_theta"] = T
     H, g, F, JF, HF = res["hess_h_theta"], res["grad"], sysb["F"], sysb["JF"], sysb["hess_F"]
     t1 = idot(T[:, None, :, :, :], F[:, :, :, None, None], axis=2)  # sum_i T_iab F_i -> (K, k, n, n)
     HJ = idot(H[:, None, :, :, None], JF[:, :, :, None, :], axis=2)  # sum_i H_ia JF_ib -> (K, k, n(a), n(b))

@@ -96,7 +96,7 @@ class Activation(ABC):
     @abstractmethod
     def casadi(z): ...
 
-    # intervals: enclosures of sigma and its first three derivatives over Y (as many as order + 1)
+    # intervals: enclosures of sigma and its first four derivatives over Y (as many as order + 1)
     @classmethod
     @abstractmethod
     def interval(cls, Y: Interval, order: int = 0) -> list[Interval]: ...
@@ -149,6 +149,9 @@ class Tanh(Activation):
         if order >= 3:
             # the third derivative: -2 (1 - t^2)(1 - 3 t^2).
             out.append(mul(scale(out[1], -2.0), sub(Interval(1.0), scale(sq(T), 3.0))))
+        if order >= 4:
+            # the fourth derivative: 8 t (1 - t^2)(2 - 3 t^2).
+            out.append(mul(scale(mul(T, out[1]), 8.0), sub(Interval(2.0), scale(sq(T), 3.0))))
         return out
 
 
@@ -201,6 +204,9 @@ class Softplus(Activation):
             if order >= 3:
                 # the third derivative: s (1 - s)(1 - 2 s).
                 out.append(mul(out[2], sub(Interval(1.0), scale(S, 2.0))))
+            if order >= 4:
+                # the fourth derivative: s (1 - s)(1 - 6 s + 6 s^2).
+                out.append(mul(out[2], add(sub(Interval(1.0), scale(S, 6.0)), scale(sq(S), 6.0))))
         return out
 
 
@@ -254,6 +260,12 @@ class SiLU(Activation):
             S = _sigmoid_interval(Y)
             P, Q = _logistic_curvature(S), sub(Interval(1.0), scale(S, 2.0))
             out.append(mul(P, sub(add(scale(Q, 3.0), mul(Y, sq(Q))), scale(mul(Y, P), 2.0))))
+        if order >= 4:
+            # the fourth derivative: P (4 Q^2 + y Q^3 - 8 y P Q - 8 P).
+            S = _sigmoid_interval(Y)
+            P, Q = _logistic_curvature(S), sub(Interval(1.0), scale(S, 2.0))
+            inner = sub(add(scale(sq(Q), 4.0), mul(Y, mul(sq(Q), Q))), scale(add(mul(mul(Y, P), Q), P), 8.0))
+            out.append(mul(P, inner))
         return out
 
 

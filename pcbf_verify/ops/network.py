@@ -124,6 +124,8 @@ def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, o
     Hh = np.zeros_like(Hl) if order >= 2 else None
     Tl = np.zeros((K, n, n, n, d)) if order >= 3 else None
     Th = np.zeros_like(Tl) if order >= 3 else None
+    Ql = np.zeros((K, n, n, n, n, d)) if order >= 4 else None
+    Qh = np.zeros_like(Ql) if order >= 4 else None
     j = 0
     for i, p in enumerate(periodic):
         X = Interval(lo[:, i], hi[:, i])
@@ -139,6 +141,9 @@ def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, o
             if order >= 3:  # third derivatives: -cos for sin, sin for cos
                 Tl[:, i, i, i, j], Th[:, i, i, i, j] = -C.hi, -C.lo
                 Tl[:, i, i, i, j + 1], Th[:, i, i, i, j + 1] = S.lo, S.hi
+            if order >= 4:  # fourth derivatives: sin and cos themselves
+                Ql[:, i, i, i, i, j], Qh[:, i, i, i, i, j] = S.lo, S.hi
+                Ql[:, i, i, i, i, j + 1], Qh[:, i, i, i, i, j + 1] = C.lo, C.hi
             j += 2
         else:
             Z = div(sub(X, Interval(float(center[i]))), Interval(float(scale[i])))
@@ -154,6 +159,8 @@ def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, o
         out.append(Interval(Hl, Hh))
     if order >= 3:
         out.append(Interval(Tl, Th))
+    if order >= 4:
+        out.append(Interval(Ql, Qh))
     return out
 
 
@@ -166,15 +173,45 @@ def _third(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> In
     return iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY))
 
 
+def _put(X: Interval, positions: tuple, total: int) -> Interval:
+    """A derivative tensor (K, n, ..., d) reshaped to broadcast with its axes at ``positions`` of ``total``."""
+    K, d = X.lo.shape[0], X.lo.shape[-1]
+    shape = [K] + [1] * total + [d]
+    for p in positions:
+        shape[1 + p] = X.lo.shape[1]
+    return Interval(X.lo.reshape(shape), X.hi.reshape(shape))
+
+
+def _fourth(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval, QY: Interval) -> Interval:
+    """The fourth derivatives (K, n, n, n, n, d) of sigma(Y) (Faa di Bruno: the partitions of four indices)."""
+    S1, S2, S3, S4 = (a[:, None, None, None, None, :] for a in acts[1:5])
+    J = [_put(JY, (p,), 4) for p in range(4)]
+    H = {(p, q): _put(HY, (p, q), 4) for p in range(4) for q in range(p + 1, 4)}
+    T = {t: _put(TY, t, 4) for t in ((0, 1, 2), (0, 1, 3), (0, 2, 3), (1, 2, 3))}
+    quad = mul(mul(J[0], J[1]), mul(J[2], J[3]))
+    hjj = None
+    for (p, q), Hpq in H.items():
+        r, s = (i for i in range(4) if i not in (p, q))
+        term = mul(Hpq, mul(J[r], J[s]))
+        hjj = term if hjj is None else iadd(hjj, term)
+    tj = None
+    for t, Tt in T.items():
+        (r,) = (i for i in range(4) if i not in t)
+        term = mul(Tt, J[r])
+        tj = term if tj is None else iadd(tj, term)
+    hh = iadd(iadd(mul(H[(0, 1)], H[(2, 3)]), mul(H[(0, 2)], H[(1, 3)])), mul(H[(0, 3)], H[(1, 2)]))
+    return iadd(iadd(mul(S4, quad), mul(S3, hjj)), iadd(mul(S2, iadd(tj, hh)), mul(S1, QY)))
+
+
 def _layer(act, W, b, derivs: list[Interval], order: int) -> tuple[Interval, list[Interval]]:
     """One hidden layer on enclosures [z, dz/dx, ...]: the pre-activation Y = W z + b, and sigma(Y)'s derivatives."""
     Y = linear(derivs[0], W, b)
-    pre = [Y] + [linear(D, W) for D in derivs[1:order + 1]]  # JY (K,n,d), HY (K,n,n,d), TY (K,n,n,n,d)
+    pre = [Y] + [linear(D, W) for D in derivs[1:order + 1]]  # JY (K,n,d), HY (K,n,n,d), TY, QY
     return Y, pre
 
 
 def _activate(act, pre: list[Interval], order: int) -> list[Interval]:
-    """sigma(Y) and its derivatives in x from the pre-activation's (chain rule up to order 3)."""
+    """sigma(Y) and its derivatives in x from the pre-activation's (chain rule up to order 4)."""
     acts = act.interval(pre[0], order)
     out = [acts[0]]
     if order >= 1:
@@ -186,6 +223,8 @@ def _activate(act, pre: list[Interval], order: int) -> list[Interval]:
             out.append(iadd(mul(acts[2][:, None, None, :], outer), mul(S1[:, None, None, :], HY)))
             if order >= 3:
                 out.append(_third(acts, JY, HY, pre[3]))
+                if order >= 4:
+                    out.append(_fourth(acts, JY, HY, pre[3], pre[4]))
     return out
 
 

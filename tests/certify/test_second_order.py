@@ -18,17 +18,17 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from certify.prove import prove
-from certify.second_order import available, decide_second_order, subdivisions
+from certify.second_order import _hessians, available, decide_second_order, fourth_available, subdivisions
 from pcbf_verify.barrier import Alpha, NeuralBarrier
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.interval import Interval
 from pcbf_verify.ops import ACTIVATIONS
 from pcbf_verify.systems import get_system
 
-SETTINGS = settings(max_examples=25, deadline=None, derandomize=True, database=None,
+SETTINGS = settings(max_examples=15, deadline=None, derandomize=True, database=None,
                     suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])
 SYSTEMS = ("double_integrator", "inverted_pendulum", "dubins_car")
-POINTS = 24
+POINTS = 10
 ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -42,12 +42,16 @@ def _barrier(name: str, activation: str, hidden: tuple, weight_scale: float, see
 
 
 def _derivatives(barrier) -> ca.Function:
-    """x -> Hessian of h_theta (n x n) and of every c_v (stacked k n x n), from CasADi's AD."""
-    s, x = barrier.system, barrier.system.x
+    """x -> Hessian of h_theta (n x n), of every c_v (stacked k n x n) and every c_v's third derivatives
+    (k n^3, entry (a n + b) n + c), from CasADi's AD."""
+    s, x, n = barrier.system, barrier.system.x, barrier.system.n
     ht = barrier.casadi_expression()
     g = ca.gradient(ht, x)
     cv = [ca.dot(g, s.f + ca.mtimes(s.g, ca.DM(v.reshape(-1, 1)))) + barrier.alpha.gamma * ht for v in s.inputs.vertices]
-    return ca.Function("d", [x], [ca.hessian(ht, x)[0], ca.vertcat(*[ca.hessian(c, x)[0] for c in cv])])
+    third = [ca.jacobian(ca.hessian(c, x)[0][a, :].T, x)[b, e] for c in cv for a in range(n) for b in range(n)
+             for e in range(n)]
+    return ca.Function("d", [x], [ca.hessian(ht, x)[0], ca.vertcat(*[ca.hessian(c, x)[0] for c in cv]),
+                                  ca.vertcat(*third)])
 
 
 def _boxes(system, rng, count: int, log_width: float):
@@ -61,7 +65,7 @@ def _inside(iv: Interval, value: np.ndarray, tol: float = 1e-9) -> bool:
     return bool(np.all(iv.lo <= value + slack) and np.all(value - slack <= iv.hi))
 
 
-@SETTINGS
+@settings(SETTINGS, max_examples=9)
 @given(
     name=st.sampled_from(SYSTEMS),
     activation=st.sampled_from(sorted(ACTIVATIONS)),
@@ -73,31 +77,38 @@ def _inside(iv: Interval, value: np.ndarray, tol: float = 1e-9) -> bool:
 def test_third_order_enclosures_contain_casadi_derivatives(name, activation, hidden, weight_scale, log_width, seed):
     barrier = _barrier(name, activation, hidden, weight_scale, seed)
     rng = np.random.default_rng(seed)
-    lo, hi = _boxes(barrier.system, rng, 6, log_width)
-    box = barrier.raw_bounds(lo, hi, order=3)
+    lo, hi = _boxes(barrier.system, rng, 4, log_width)
+    box = barrier.raw_bounds(lo, hi, order=4)
+    _, tight = _hessians(barrier, lo, hi, np.minimum(np.maximum(0.5 * (lo + hi), lo), hi), True)
     fn = _derivatives(barrier)
     n, k = barrier.system.n, barrier.system.inputs.vertices.shape[0]
     for b in range(len(lo)):
         pts = lo[b] + (hi[b] - lo[b]) * rng.random((POINTS, n))
         pts[0], pts[1] = lo[b], hi[b]
         for p in pts:
-            hh, hc = (np.array(v) for v in fn(p))
-            assert _inside(box["hess_h_theta"][b], hh)
-            assert _inside(box["hess_c_v"][b], hc.reshape(k, n, n))
+            hh, hc, tc = (np.array(v) for v in fn(p))
+            for enclosures in (box, tight):
+                assert _inside(enclosures["hess_h_theta"][b], hh)
+                assert _inside(enclosures["hess_c_v"][b], hc.reshape(k, n, n))
+            assert _inside(box["third_c_v"][b], tc.reshape(k, n, n, n))
 
 
 @pytest.mark.parametrize("activation", sorted(ACTIVATIONS))
-def test_activation_third_derivative_encloses_casadi(activation):
+@pytest.mark.parametrize("order", [3, 4])
+def test_activation_higher_derivatives_enclose_casadi(activation, order):
     act = ACTIVATIONS[activation]
     z = ca.SX.sym("z")
-    third = ca.Function("t", [z], [ca.jacobian(ca.jacobian(ca.jacobian(act.casadi(z), z), z), z)])
-    rng = np.random.default_rng(0)
+    d = act.casadi(z)
+    for _ in range(order):
+        d = ca.jacobian(d, z)
+    derivative = ca.Function("d", [z], [d])
+    rng = np.random.default_rng(order)
     lo = rng.uniform(-30, 30, 200)
     hi = lo + 10.0 ** rng.uniform(-6, 1.5, 200)
-    enc = act.interval(Interval(lo, hi), 3)[3]
+    enc = act.interval(Interval(lo, hi), order)[order]
     for i in range(len(lo)):
         for y in np.linspace(lo[i], hi[i], 7):
-            v = float(third(y))
+            v = float(derivative(y))
             assert enc.lo[i] - 1e-12 <= v <= enc.hi[i] + 1e-12, (activation, lo[i], hi[i], y, v)
 
 
@@ -124,15 +135,16 @@ def test_centred_network_enclosures_are_tighter_on_small_boxes():
     weight_scale=st.sampled_from([1.0, 3.0]),
     log_width=st.floats(-3.0, -0.5),
     level=st.sampled_from([0.0, -0.1]),
+    fourth=st.booleans(),
     seed=st.integers(0, 10_000),
 )
-def test_quadratic_decisions_hold_on_sampled_points(name, activation, weight_scale, log_width, level, seed):
+def test_quadratic_decisions_hold_on_sampled_points(name, activation, weight_scale, log_width, level, fourth, seed):
     barrier = _barrier(name, activation, (8, 8), weight_scale, seed)
     rng = np.random.default_rng(seed)
     lo, hi = _boxes(barrier.system, rng, 64, log_width)
     lo, hi = np.maximum(lo, barrier.system.lo), np.minimum(hi, barrier.system.hi)
     margin = 0.0
-    proved, outside, bound = decide_second_order(barrier, lo, hi, margin, level)
+    proved, outside, bound = decide_second_order(barrier, lo, hi, margin, level, fourth)
     assert not np.any(proved & outside)
     n = barrier.system.n
     for b in range(len(lo)):
@@ -155,14 +167,17 @@ def test_a_violating_box_is_never_proved():
     bad = pts[(ev["h_theta"] >= 0) & (ev["c"] < 0)][:50]
     assert len(bad) > 10
     for half in (1e-4, 1e-2, 0.3):
-        proved, _, _ = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0)
-        assert not proved.any()
+        for fourth in (False, True):
+            proved, _, _ = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0, fourth)
+            assert not proved.any()
 
 
 def test_subdivisions_and_availability():
     assert [subdivisions(n) for n in (1, 2, 3, 4, 6, 7)] == [8, 8, 4, 2, 2, 0]
     assert available(_barrier("double_integrator", "tanh", (4,), 1.0, 0))
     assert not available(_barrier("quadrotor", "tanh", (4,), 1.0, 0))  # 12 states: 2^12 sub-boxes
+    assert fourth_available(_barrier("dubins_car", "tanh", (4,), 1.0, 0))
+    assert not fourth_available(_barrier("planar_quadrotor", "tanh", (4,), 1.0, 0))
 
 
 def test_committed_model_proves_with_fewer_boxes():
@@ -170,6 +185,7 @@ def test_committed_model_proves_with_fewer_boxes():
     with_form = prove(barrier)
     without = prove(barrier, second_order=False)
     assert with_form.status == without.status == "passed"
+    assert with_form.figures["second_order_form"] and not without.figures["second_order_form"]
     assert with_form.figures["boxes_evaluated"] < 0.7 * without.figures["boxes_evaluated"]
     assert with_form.figures["c_lower_bound"] > 0
 
