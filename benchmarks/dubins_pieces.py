@@ -14,8 +14,6 @@ import argparse
 import time
 from dataclasses import replace
 
-import numpy as np
-
 from benchmarks.machine import machine, machine_line, write_results
 from pcbf_verify.groundtruth.hj import hj_ground_truth
 from pcbf_verify.systems import get_system

@@ -18,9 +18,9 @@ import numpy as np
 
 from certify.interval import barrier_bounds, has_second_order, raw_bounds
 from certify.results import CheckResult, Counterexample
+from certify.search import Budget, Decision, Region, box_list, boxes_volume, branch_and_bound, stack_boxes
 from certify.second_order import available as second_order_available
 from certify.second_order import decide_second_order, fourth_available
-from certify.search import Budget, Decision, Region, box_list, boxes_volume, branch_and_bound, stack_boxes
 from pcbf_verify.errors import InputError
 from pcbf_verify.graph import UnsupportedOperation
 
