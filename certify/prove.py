@@ -25,7 +25,7 @@ from pcbf_verify.errors import InputError
 from pcbf_verify.graph import UnsupportedOperation
 
 # Sound proofs up to six states: benchmarks/results/prover.md proves a 6-state barrier (h - N^2, 32 x 32 tanh) in
-# 140-220 s on two shared cores.  Above it the statistical level takes over; within it an unfinished proof is inconclusive.
+# 115 s and 8 756 boxes with the second-order form on two shared cores.  Above it the statistical level takes over; within it an unfinished proof is inconclusive.
 MAX_PROOF_DIM = 6
 SPLIT_RULES = ("gap", "widest")
 
