@@ -308,7 +308,7 @@ class NeuralBarrier(nn.Module, Barrier):
         hi = np.atleast_2d(np.asarray(hi, dtype=float))
         form = self.network_form()
         feats = features_interval(lo, hi, form.center, form.scale, form.periodic, order)
-        if order < CENTRED_ORDER:
+        if order < CENTRED_ORDER or np.array_equal(lo, hi):  # at points the mean-value forms add nothing
             return mlp_interval(feats, form.weights, form.activation, order)
         # From the second order on, each layer is also bounded by its mean-value form about the box centres.
         mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)

@@ -39,6 +39,14 @@ def _second_order_program(name: str, x, outputs: list, *functions: ca.Function) 
         return None
 
 
+def _outputs(program: Program | None, order: str, lo, hi, tighter: list[Interval] | None) -> list[Interval]:
+    """A higher-order program's output enclosures over boxes, intersected with ``tighter`` where given."""
+    if program is None:
+        raise ValueError(f"the system has no {order}-order bounds")
+    outs = program_bounds(program, lo, hi)
+    return outs if tighter is None else [intersect(a, b) for a, b in zip(outs, tighter)]
+
+
 class SystemBounds:
     """Interval programs of one system per derivative order, built once."""
 
@@ -90,12 +98,7 @@ class SystemBounds:
 
     def fourth(self, lo: np.ndarray, hi: np.ndarray, tighter: list[Interval] | None = None) -> dict[str, Interval]:
         """Enclosures over boxes: fourth_h (K,n,n,n,n) and third_F (K,k,n,n,n,n), [v, i, a, b, c]."""
-        program = self.fourth_order()
-        if program is None:
-            raise ValueError("the system has no fourth-order bounds")
-        q_h, tf = program_bounds(program, lo, hi)
-        if tighter is not None:
-            q_h, tf = intersect(q_h, tighter[0]), intersect(tf, tighter[1])
+        q_h, tf = _outputs(self.fourth_order(), "fourth", lo, hi, tighter)
         K, n = np.atleast_2d(lo).shape
         k = self.system.inputs.vertices.shape[0]
         return {"fourth_h": Interval(q_h.lo.reshape(K, n, n, n, n), q_h.hi.reshape(K, n, n, n, n)),
@@ -105,12 +108,7 @@ class SystemBounds:
         """Enclosures over boxes (K, n): third_h (K,n,n,n) and hess_F (K,k,n,n,n), [v, i, a, b] = d2 F_v,i / dx_a dx_b.
 
         ``tighter``: other enclosures of the third-order program's outputs (the graph forms' ranges) to intersect."""
-        program = self.third_order()
-        if program is None:
-            raise ValueError("the system has no third-order bounds")
-        t_h, hf = program_bounds(program, lo, hi)
-        if tighter is not None:
-            t_h, hf = intersect(t_h, tighter[0]), intersect(hf, tighter[1])
+        t_h, hf = _outputs(self.third_order(), "third", lo, hi, tighter)
         K, n = np.atleast_2d(lo).shape
         k = self.system.inputs.vertices.shape[0]
         # t_h rows i*n + j, columns k_: d3 h / dx_i dx_j dx_k.  hf rows (v*n + a)*n + i, columns b.
