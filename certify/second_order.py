@@ -105,7 +105,7 @@ def fourth_available(barrier) -> bool:
     return barrier.system.n <= MAX_FOURTH_ORDER_DIM and barrier.has_fourth_order()
 
 
-def _hessians(barrier, lo: np.ndarray, hi: np.ndarray, mid: np.ndarray, fourth: bool):
+def hessian_enclosures(barrier, lo: np.ndarray, hi: np.ndarray, mid: np.ndarray, fourth: bool):
     """Enclosures at the centres (order 2, and 3 when used) and the Hessians of h_theta and c_v over the boxes:
     natural (order 3), and with ``fourth`` also intersected with their mean-value forms (order 4)."""
     if not fourth:
@@ -121,7 +121,7 @@ def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float
     K, n = lo.shape
     m = subdivisions(n)
     mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
-    at, box = _hessians(barrier, lo, hi, mid, fourth)
+    at, box = hessian_enclosures(barrier, lo, hi, mid, fourth)
     E = _edges(lo, hi, mid, m)
     cells = np.array(list(itertools.product(range(m), repeat=n)))  # (S, n)
     axes = np.arange(n)

@@ -18,11 +18,12 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from certify.prove import prove
-from certify.second_order import _hessians, available, decide_second_order, fourth_available, subdivisions
+from certify.second_order import available, decide_second_order, fourth_available, hessian_enclosures, subdivisions
 from pcbf_verify.barrier import Alpha, NeuralBarrier
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.interval import Interval
 from pcbf_verify.ops import ACTIVATIONS
+from pcbf_verify.ops.network import features_interval, mlp_interval
 from pcbf_verify.systems import get_system
 
 SETTINGS = settings(max_examples=15, deadline=None, derandomize=True, database=None,
@@ -79,7 +80,7 @@ def test_third_order_enclosures_contain_casadi_derivatives(name, activation, hid
     rng = np.random.default_rng(seed)
     lo, hi = _boxes(barrier.system, rng, 4, log_width)
     box = barrier.raw_bounds(lo, hi, order=4)
-    _, tight = _hessians(barrier, lo, hi, np.minimum(np.maximum(0.5 * (lo + hi), lo), hi), True)
+    _, tight = hessian_enclosures(barrier, lo, hi, np.minimum(np.maximum(0.5 * (lo + hi), lo), hi), True)
     fn = _derivatives(barrier)
     n, k = barrier.system.n, barrier.system.inputs.vertices.shape[0]
     for b in range(len(lo)):
@@ -117,8 +118,6 @@ def test_centred_network_enclosures_are_tighter_on_small_boxes():
     rng = np.random.default_rng(3)
     lo, hi = _boxes(barrier.system, rng, 40, -2.0)
     form = barrier.network_form()
-    from pcbf_verify.ops.network import features_interval, mlp_interval
-
     plain = mlp_interval(features_interval(lo, hi, form.center, form.scale, form.periodic, 3), form.weights,
                          form.activation, 3)
     centred = barrier.network_bounds(lo, hi, 3)
