@@ -35,7 +35,8 @@ class ProofSettings:
     """How the proof searches: its budget, its first grid and the bound forms it uses (each with its default).
 
     ``linear`` adds linear bounds (Barrier.linear_bounds) to the interval forms; ``split`` picks the axis
-    ("gap": where the linear bound's sides diverge most; "widest": the widest scaled side); ``second_order``
+    ("gap": where the linear bound's sides diverge most, or where the second-order form's Hessians spread
+    most on the boxes it leaves; "widest": the widest scaled side); ``second_order``
     adds the quadratic models of ``certify.second_order`` where the barrier has third-order enclosures;
     ``fourth_order`` bounds their Hessians by mean-value forms too (fewer boxes, about 2.5 times the time).
     """
@@ -175,13 +176,15 @@ def decide_condition(barrier, margin: float, level: float, mean_value: bool, lin
             proved[rest] = ~outside[rest] & ok(lower[rest])
             if split == "gap":
                 axis[rest] = _gap_axis(band, lin.rad, free_scale)
-            rest = rest[~(outside[rest] | proved[rest])]
-            if second_order and len(rest):
-                # The quadratic models last, on what the linear bounds left (they cost the most per box).
-                pr3, out3, low3 = decide_second_order(barrier, lo[rest], hi[rest], margin, level, fourth_order)
-                outside[rest[out3]] = True
-                proved[rest[pr3]] = True
-                lower[rest[pr3]] = np.maximum(lower[rest[pr3]], low3[pr3])
+        rest = np.flatnonzero(~(outside | proved))
+        if second_order and len(rest) and not cex:
+            # The quadratic models last, on every box the other forms left (they cost the most per box).
+            pr3, out3, low3, axis3 = decide_second_order(barrier, lo[rest], hi[rest], margin, level, fourth_order)
+            outside[rest[out3]] = True
+            proved[rest[pr3]] = True
+            lower[rest[pr3]] = np.maximum(lower[rest[pr3]], low3[pr3])
+            if split == "gap":
+                axis[rest] = np.where(axis3 >= 0, axis3, axis[rest])
         bound = np.where(proved, lower, np.nan)
         return Decision(proved=proved, outside=outside, bound=bound, counterexamples=cex,
                          split=axis if split == "gap" else None)

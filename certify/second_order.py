@@ -31,6 +31,7 @@ from pcbf_verify.interval import Interval, add, down, idot, intersect, isum, mul
 MAX_SUBBOXES = 64  # sub-boxes per box: 8^2, 4^3, 2^6; above 6 states the form is not used
 MAX_FOURTH_ORDER_DIM = 3  # up to here the Hessians over a box are also bounded by their mean-value forms
 _LAMBDA_SCALES = (0.5, 1.0, 2.0)
+SPLIT_ASPECT = 0.1  # the split rule below only picks sides at least this fraction of the widest (scaled) side
 
 
 def subdivisions(n: int) -> int:
@@ -83,9 +84,12 @@ CHUNK_ELEMENTS = 2_000_000  # boxes per chunk x n^3 x widest layer: the third de
 
 
 def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float, fourth: bool = False):
-    """Return (proved, outside, bound) for boxes (K, n) by the quadratic models (see the module docstring).
+    """Return (proved, outside, bound, axis) for boxes (K, n) by the quadratic models (see the module docstring).
 
-    ``bound`` is the smallest proved lower bound of c over the box's proved sub-boxes (NaN where not proved).
+    ``bound`` is the smallest proved lower bound of c over the box's proved sub-boxes (NaN where not proved);
+    ``axis`` the side to split an undecided box along: the one whose Hessian spread adds most to the models'
+    error, sum_j width(M)_ij r_i r_j over c_v and h_theta (on the committed pendulum 3 336 boxes against 4 334
+    with the linear bounds' gap rule; -1 where decided).
     ``fourth`` also bounds the Hessians over each box by their mean-value forms (fourth derivatives; up to
     MAX_FOURTH_ORDER_DIM states): on the committed models 7-9 % fewer boxes for about 2.5 times the time.
     Boxes go in chunks, so the derivative tensors (K x n^3 or n^4 per neuron) stay bounded in memory.
@@ -96,8 +100,8 @@ def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, 
     chunk = max(1, CHUNK_ELEMENTS // (n ** (4 if fourth else 3) * width))
     parts = [_decide(barrier, lo[i:i + chunk], hi[i:i + chunk], margin, level, fourth) for i in range(0, K, chunk)]
     if not parts:
-        return np.zeros(0, bool), np.zeros(0, bool), np.zeros(0)
-    return tuple(np.concatenate([p[j] for p in parts]) for j in range(3))
+        return np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int)
+    return tuple(np.concatenate([p[j] for p in parts]) for j in range(4))
 
 
 def fourth_available(barrier) -> bool:
@@ -162,5 +166,15 @@ def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float
     all_out = outside.all(axis=1)
     proved = decided.all(axis=1) & ~all_out
     bound = np.where(proved, np.min(np.where(outside, np.inf, lower), axis=1), np.nan)
-    return proved, all_out, bound
+    return proved, all_out, bound, np.where(proved | all_out, -1, _split_axis(box, lo, hi, barrier))
+
+
+def _split_axis(box: dict, lo: np.ndarray, hi: np.ndarray, barrier) -> np.ndarray:
+    r = 0.5 * (hi - lo)
+    with np.errstate(invalid="ignore", over="ignore"):
+        spread = np.max(box["hess_c_v"].hi - box["hess_c_v"].lo, axis=1) + (box["hess_h_theta"].hi - box["hess_h_theta"].lo)
+        score = np.einsum("kij,ki,kj->ki", np.nan_to_num(spread, nan=np.inf, posinf=np.finfo(float).max), r, r)
+    rel = r / (barrier.system.hi - barrier.system.lo)
+    score = np.where(rel >= SPLIT_ASPECT * rel.max(axis=1, keepdims=True), np.nan_to_num(score), -1.0)
+    return np.where(score.max(axis=1) > 0, np.argmax(score, axis=1), -1)
 

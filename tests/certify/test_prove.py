@@ -404,11 +404,12 @@ def test_linear_bounds_prove_the_three_state_network_barrier_with_fewer_boxes():
 
 def test_linear_budget_ends_inconclusive_never_certified():
     """The committed double-integrator model: a proof cut short is inconclusive with its undecided boxes listed;
-    in full it passes with linear bounds in fewer boxes than intervals alone (the same verdict)."""
+    in full it passes with linear bounds (and the second-order form) in fewer boxes than intervals alone (the
+    same verdict)."""
     barrier = load_model("reports/double_integrator/model.pt").barrier
     short = prove(barrier, max_boxes=3000, linear=True, split="gap")
     assert short.status == "inconclusive" and short.figures["undecided_boxes"] > 0 and short.figures["undecided"]
-    plain = prove(barrier, max_seconds=120, linear=False, split="widest")
+    plain = prove(barrier, max_seconds=120, linear=False, split="widest", second_order=False)  # intervals alone
     fast = prove(barrier, max_seconds=120, linear=True, split="gap")
     assert plain.status == fast.status == "passed"
     assert fast.figures["boxes_evaluated"] < 0.7 * plain.figures["boxes_evaluated"]

@@ -143,8 +143,9 @@ def test_quadratic_decisions_hold_on_sampled_points(name, activation, weight_sca
     lo, hi = _boxes(barrier.system, rng, 64, log_width)
     lo, hi = np.maximum(lo, barrier.system.lo), np.minimum(hi, barrier.system.hi)
     margin = 0.0
-    proved, outside, bound = decide_second_order(barrier, lo, hi, margin, level, fourth)
+    proved, outside, bound, axis = decide_second_order(barrier, lo, hi, margin, level, fourth)
     assert not np.any(proved & outside)
+    assert np.all((axis == -1) | ~(proved | outside)) and np.all((axis >= -1) & (axis < barrier.system.n))
     n = barrier.system.n
     for b in range(len(lo)):
         pts = lo[b] + (hi[b] - lo[b]) * rng.random((400, n))
@@ -167,7 +168,7 @@ def test_a_violating_box_is_never_proved():
     assert len(bad) > 10
     for half in (1e-4, 1e-2, 0.3):
         for fourth in (False, True):
-            proved, _, _ = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0, fourth)
+            proved, _, _, _ = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0, fourth)
             assert not proved.any()
 
 
@@ -196,6 +197,6 @@ def test_the_form_decides_boxes_on_random_networks():
         barrier = _barrier(name, "tanh", (8, 8), 1.0, 1)
         rng = np.random.default_rng(1)
         lo, hi = _boxes(barrier.system, rng, 64, -2.0)
-        proved, outside, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
+        proved, outside, _, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
         counts += [proved.sum(), outside.sum(), len(lo)]
     assert counts[0] > 0.1 * counts[2] and counts[1] > 0.1 * counts[2]
