@@ -25,7 +25,7 @@ from pcbf_verify.errors import InputError
 from pcbf_verify.graph import UnsupportedOperation
 
 # Sound proofs up to six states: benchmarks/results/prover.md proves a 6-state barrier (h - N^2, 32 x 32 tanh) in
-# 115 s and 8 756 boxes with the second-order form on two shared cores.  Above it the statistical level takes over; within it an unfinished proof is inconclusive.
+# 84 s and 7 060 boxes with the second-order form on two shared cores.  Above it the statistical level takes over; within it an unfinished proof is inconclusive.
 MAX_PROOF_DIM = 6
 SPLIT_RULES = ("gap", "widest")
 
@@ -38,7 +38,7 @@ class ProofSettings:
     ("gap": where the linear bound's sides diverge most, or where the second-order form's Hessians spread
     most on the boxes it leaves; "widest": the widest scaled side); ``second_order``
     adds the quadratic models of ``certify.second_order`` where the barrier has third-order enclosures;
-    ``fourth_order`` bounds their Hessians by mean-value forms too (fewer boxes, about 2.5 times the time).
+    ``fourth_order`` bounds their Hessians by mean-value forms too (fewer boxes, about 2.5-3 times the time).
     """
 
     max_boxes: int = 2_000_000

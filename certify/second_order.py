@@ -91,7 +91,7 @@ def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, 
     error, sum_j width(M)_ij r_i r_j over c_v and h_theta (on the committed pendulum 3 336 boxes against 4 334
     with the linear bounds' gap rule; -1 where decided).
     ``fourth`` also bounds the Hessians over each box by their mean-value forms (fourth derivatives; up to
-    MAX_FOURTH_ORDER_DIM states): on the committed models 7-9 % fewer boxes for about 2.5 times the time.
+    MAX_FOURTH_ORDER_DIM states): on the committed models 5-11 % fewer boxes for about 2.5-3 times the time.
     Boxes go in chunks, so the derivative tensors (K x n^3 or n^4 per neuron) stay bounded in memory.
     """
     K, n = lo.shape

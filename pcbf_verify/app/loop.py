@@ -45,7 +45,7 @@ class LoopConfig:
     starts: int = 20
     # The proof's budget is its boxes, so a round's verdict does not depend on the machine's load (a budget of
     # 40 s used to leave the double integrator's scale-0.995 try inconclusive at load 8 and decided it when idle);
-    # the seconds are a backstop only.  100 000 boxes are 5-25x what the 2-D catalog's proofs take (4-20k).
+    # the seconds are a backstop only.  100 000 boxes are 5-30x what the 2-D catalog's proofs take (3-20k).
     proof_max_seconds: float = 300.0
     proof_max_boxes: int = 100_000
     finetune_iterations: int = 300
