@@ -333,6 +333,8 @@ class NeuralBarrier(nn.Module, Barrier):
         """The system's enclosures up to third order (``fourth``: fourth) over boxes, each intersected with the graph
         forms' range (small graphs) and with its mean-value form about the box centres."""
         sysb = self._system_bounds()
+        if np.array_equal(lo, hi):  # at points the graph forms and mean-value forms add nothing
+            return {**sysb(lo, hi, 2), **sysb.third(lo, hi), **(sysb.fourth(lo, hi) if fourth else {})}
 
         def ranges(program, a, b):
             small = GRAPH_FORMS and program is not None and len(program.instructions) <= GRAPH_FORMS_MAX_INSTRUCTIONS

@@ -238,7 +238,7 @@ def _hess_c_v(net: list[Interval], sysb: dict[str, Interval], res: dict[str, Int
     H, g, F, JF, HF = res["hess_h_theta"], res["grad"], sysb["F"], sysb["JF"], sysb["hess_F"]
     t1 = idot(T[:, None, :, :, :], F[:, :, :, None, None], axis=2)  # sum_i T_iab F_i -> (K, k, n, n)
     HJ = idot(H[:, None, :, :, None], JF[:, :, :, None, :], axis=2)  # sum_i H_ia JF_ib -> (K, k, n(a), n(b))
-    t2 = add(HJ, Interval(HJ.lo.transpose(0, 1, 3, 2), HJ.hi.transpose(0, 1, 3, 2)))
+    t2 = add(HJ, _perm(HJ, (0, 1, 3, 2)))
     t3 = idot(g[:, None, :, None, None], HF, axis=2)  # sum_i g_i HF_iab
     return add(add(t1, t2), add(t3, scale(H, gamma)[:, None, :, :]))
 

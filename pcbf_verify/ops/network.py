@@ -203,11 +203,9 @@ def _fourth(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval, QY: 
     return iadd(iadd(mul(S4, quad), mul(S3, hjj)), iadd(mul(S2, iadd(tj, hh)), mul(S1, QY)))
 
 
-def _layer(act, W, b, derivs: list[Interval], order: int) -> tuple[Interval, list[Interval]]:
-    """One hidden layer on enclosures [z, dz/dx, ...]: the pre-activation Y = W z + b, and sigma(Y)'s derivatives."""
-    Y = linear(derivs[0], W, b)
-    pre = [Y] + [linear(D, W) for D in derivs[1:order + 1]]  # JY (K,n,d), HY (K,n,n,d), TY, QY
-    return Y, pre
+def _layer(W, b, derivs: list[Interval], order: int) -> list[Interval]:
+    """A layer's pre-activation Y = W z + b and its derivatives in x, from enclosures [z, dz/dx, ...]."""
+    return [linear(derivs[0], W, b)] + [linear(D, W) for D in derivs[1:order + 1]]  # Y, JY (K,n,d), HY, TY, QY
 
 
 def _activate(act, pre: list[Interval], order: int) -> list[Interval]:
@@ -254,28 +252,17 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
     box = list(feats[:order + 1])
     mid = list(centre[:order + 1]) if centre is not None else None
     for W, b in weights[:-1]:
-        _, pre = _layer(act, W, b, box, order)
+        pre = _layer(W, b, box, order)
         if mid is not None:
-            _, pre_mid = _layer(act, W, b, mid, order)
+            pre_mid = _layer(W, b, mid, order)
             pre = _centred(pre, pre_mid, dx, order)
             mid = _activate(act, pre_mid, order)
         box = _activate(act, pre, order)
         if mid is not None:
             box = _centred(box, mid, dx, order)
     W, b = weights[-1]
-    out = [linear(box[0], W, b)[:, 0]]
-    for j in range(1, order + 1):
-        out.append(linear(box[j], W)[(slice(None),) * (j + 1) + (0,)])
+    out = _layer(W, b, box, order)
     if mid is not None:
-        mids = [linear(mid[0], W, b)[:, 0]] + [linear(mid[j], W)[(slice(None),) * (j + 1) + (0,)]
-                                                for j in range(1, order + 1)]
-        out = _centred_out(out, mids, dx, order)
-    return out
+        out = _centred(out, _layer(W, b, mid, order), dx, order)
+    return [Interval(o.lo[..., 0], o.hi[..., 0]) for o in out]  # the single output's axis
 
-
-def _centred_out(out: list[Interval], mids: list[Interval], dx: Interval, order: int) -> list[Interval]:
-    """``_centred`` for the scalar output: the trailing feature axis is gone."""
-    pad = [Interval(o.lo[..., None], o.hi[..., None]) for o in out]
-    padm = [Interval(o.lo[..., None], o.hi[..., None]) for o in mids]
-    res = _centred(pad, padm, dx, order)
-    return [Interval(r.lo[..., 0], r.hi[..., 0]) for r in res]
