@@ -177,17 +177,19 @@ def decide_condition(barrier, margin: float, level: float, mean_value: bool, lin
             if split == "gap":
                 axis[rest] = _gap_axis(band, lin.rad, free_scale)
         rest = np.flatnonzero(~(outside | proved))
+        children = None
         if second_order and len(rest) and not cex:
             # The quadratic models last, on every box the other forms left (they cost the most per box).
-            pr3, out3, low3, axis3 = decide_second_order(barrier, lo[rest], hi[rest], margin, level, fourth_order)
+            pr3, out3, low3, axis3, kids = decide_second_order(barrier, lo[rest], hi[rest], margin, level, fourth_order)
             outside[rest[out3]] = True
             proved[rest[pr3]] = True
             lower[rest[pr3]] = np.maximum(lower[rest[pr3]], low3[pr3])
             if split == "gap":
                 axis[rest] = np.where(axis3 >= 0, axis3, axis[rest])
+                children = replace(kids, index=rest[kids.index])
         bound = np.where(proved, lower, np.nan)
         return Decision(proved=proved, outside=outside, bound=bound, counterexamples=cex,
-                         split=axis if split == "gap" else None)
+                         split=axis if split == "gap" else None, children=children)
 
     return decide
 

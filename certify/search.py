@@ -33,6 +33,28 @@ class Decision:
     bound: np.ndarray | None = None  # per box: lb(c) (prove) or ub(h_theta) (edge), for the figures
     counterexamples: list[Counterexample] = field(default_factory=list)
     split: np.ndarray | None = None  # per box: the axis to split (-1: the widest scaled side)
+    children: Children | None = None  # for some undecided boxes: their halves, already shrunk (see Children)
+
+
+@dataclass
+class Children:
+    """What a decision showed on parts of undecided boxes: their two halves, shrunk to what is left undecided.
+
+    A decision that looks at a grid of sub-boxes of each box (``certify.second_order``) knows more than
+    "undecided": most sub-boxes are decided.  For the boxes in ``index`` it gives the two halves of the box
+    along its split axis, each shrunk to the hull of its undecided sub-boxes (``keep`` False: the half has
+    none), and the decided sub-boxes that lie in neither hull, as pieces: ``proved`` (with their lower
+    bounds) and ``outside``.  The halves' hulls and the pieces tile the box exactly (their edges are the
+    same floats), so the search replaces the box by them; a half that is all decided costs no evaluation.
+    """
+
+    index: np.ndarray  # (J,) rows of the batch
+    lo: np.ndarray  # (J, 2, n) the shrunk halves
+    hi: np.ndarray  # (J, 2, n)
+    keep: np.ndarray  # (J, 2) bool: the half has undecided sub-boxes
+    proved: np.ndarray  # (P, 2, n) decided pieces where c >= margin wherever h_theta >= level
+    proved_bound: np.ndarray  # (P,)
+    outside: np.ndarray  # (Q, 2, n) pieces outside {h_theta >= level}
 
 
 @dataclass(frozen=True)
@@ -173,6 +195,27 @@ def _split(region: Region, ra, rb, rd, choice, out: Search) -> tuple | None:
     return np.concatenate([ra, right_lo]), np.concatenate([left_hi, rb]), np.concatenate([rd + 1, rd + 1])
 
 
+def _take_children(region: Region, ch: Children, depth: np.ndarray, out: Search) -> tuple:
+    """Record the children's decided pieces; return their kept halves (lo, hi, depth) to queue.
+
+    A parent too thin to split further keeps its halves as undecided boxes instead (as ``_split`` does).
+    """
+    n = region.lo.size
+    if len(ch.proved):
+        out.proved.append(ch.proved)
+        out.bounds.append(ch.proved_bound)
+    if len(ch.outside):
+        out.outside.append(ch.outside)
+    lo, hi, keep = ch.lo[ch.keep], ch.hi[ch.keep], ch.keep
+    d = np.repeat(depth[ch.index], keep.shape[1]).reshape(keep.shape)[keep] + 1
+    width = np.where(region.free, region.hi - region.lo, 1.0)
+    rel = np.max(np.where(region.free, (hi - lo) / width, -1.0), axis=1) if len(lo) else np.zeros(0)
+    thin = rel < MIN_REL_WIDTH
+    if thin.any():
+        out.undecided.append(np.stack([lo[thin], hi[thin]], axis=1))
+    return lo[~thin].reshape(-1, n), hi[~thin].reshape(-1, n), d[~thin]
+
+
 def _record(out: Search, a, b, dec: Decision) -> None:
     if dec.proved.any():
         out.proved.append(np.stack([a[dec.proved], b[dec.proved]], axis=1))
@@ -215,9 +258,17 @@ def branch_and_bound(
             out.undecided.append(np.stack([a[~done], b[~done]], axis=1))
             out.stopped_by = "counterexample"
             break
-        if (~done).any():
-            halves = _split(region, a[~done], b[~done], d[~done],
-                            None if dec.split is None else dec.split[~done], out)
+        rest = ~done
+        if dec.children is not None and len(dec.children.index):
+            rest[dec.children.index] = False
+            kids = _take_children(region, dec.children, d, out)
+            decided_volume += region.volume_of(a[dec.children.index], b[dec.children.index]) \
+                - region.volume_of(kids[0], kids[1])
+            if len(kids[0]):
+                queue.append(kids)
+                queued += len(kids[0])
+        if rest.any():
+            halves = _split(region, a[rest], b[rest], d[rest], None if dec.split is None else dec.split[rest], out)
             if halves is not None:
                 queue.append(halves)
                 queued += len(halves[0])

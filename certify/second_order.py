@@ -25,10 +25,11 @@ import itertools
 
 import numpy as np
 
+from certify.search import Children
 from pcbf_verify.bounds import mean_value
-from pcbf_verify.interval import Interval, add, down, idot, intersect, isum, mul, scale, sub, up
+from pcbf_verify.interval import Interval, add, down, intersect, isum, scale, sub, sum_up, up
 
-MAX_SUBBOXES = 64  # sub-boxes per box: 8^2, 4^3, 2^6; above 6 states the form is not used
+SUBDIVISIONS = {1: 32, 2: 32, 3: 4, 4: 2, 5: 2, 6: 2}  # sub-boxes per axis by state count; above 6 states the form is not used
 MAX_FOURTH_ORDER_DIM = 3  # up to here the Hessians over a box are also bounded by their mean-value forms
 _LAMBDA_SCALES = (0.5, 1.0, 2.0)
 SPLIT_ASPECT = 0.1  # the split rule below only picks sides at least this fraction of the widest (scaled) side
@@ -36,10 +37,7 @@ SPLIT_ASPECT = 0.1  # the split rule below only picks sides at least this fracti
 
 def subdivisions(n: int) -> int:
     """Sub-boxes per axis for n states (0: the form is not used)."""
-    for m in range(8, 1, -1):
-        if m**n <= MAX_SUBBOXES:
-            return m
-    return 0
+    return SUBDIVISIONS.get(n, 0)
 
 
 def available(barrier) -> bool:
@@ -48,38 +46,63 @@ def available(barrier) -> bool:
             and barrier.has_third_order())
 
 
-def _edges(lo: np.ndarray, hi: np.ndarray, mid: np.ndarray, m: int) -> np.ndarray:
-    """Sub-box edges in y = x - mid (K, n, m + 1): the outer ones rounded outward, shared ones exact floats."""
-    ylo = down(lo - mid)
-    yhi = up(hi - mid)
+def _edges(lo: np.ndarray, hi: np.ndarray, m: int) -> np.ndarray:
+    """Sub-box edges in x (K, n, m + 1): a tiling of each box, its outer edges exactly lo and hi.
+
+    The sub-boxes' offsets from the centre are enclosed from these floats (rounded outward), so a
+    decided sub-box is decided on the very floats that the search records for it.
+    """
     t = np.linspace(0.0, 1.0, m + 1)
-    E = ylo[:, :, None] + (yhi - ylo)[:, :, None] * t
-    E[:, :, 0], E[:, :, -1] = ylo, yhi
-    return np.maximum.accumulate(E, axis=2)  # monotone even after rounding, so the sub-boxes cover [ylo, yhi]
+    E = lo[:, :, None] + (hi - lo)[:, :, None] * t
+    E[:, :, 0], E[:, :, -1] = lo, hi
+    return np.maximum.accumulate(E, axis=2)  # monotone even after rounding
 
 
-def _quadratic(yc: np.ndarray, U: Interval, M: Interval) -> tuple[Interval, Interval]:
-    """y^T M y / 2 on sub-boxes y = yc + u, u in U, centred: (constant part, slope M yc of the part linear in u).
+def _point_mul(M: Interval, y: np.ndarray) -> Interval:
+    """M * y for an interval M and a point y (two products instead of four), rounded outward."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        p, q = M.lo * y, M.hi * y
+        return Interval(down(np.minimum(p, q)), up(np.maximum(p, q)))
+
+
+def _mag_dot_up(glo: np.ndarray, ghi: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """An upper bound of sum_i max(|glo_i|, |ghi_i|) w_i over the last axis (w >= 0): of |g . u| for |u_i| <= w_i.
+
+    Every term is rounded up and the float sum of the n non-negative terms gets the same error bound as
+    ``isum``'s; a NaN (an undefined enclosure) stays NaN, and a NaN never decides a box.
+    """
+    with np.errstate(invalid="ignore", over="ignore"):
+        return sum_up(up(np.maximum(np.abs(glo), np.abs(ghi)) * w), -1)
+
+
+def _quadratic(yc: np.ndarray, w: np.ndarray, M: Interval) -> tuple[Interval, Interval]:
+    """y^T M y / 2 on sub-boxes y = yc + u, |u_i| <= w_i, centred: (constant part, slope M yc of the part linear in u).
 
     y^T M y / 2 = yc^T M yc / 2 + (M yc) . u + u^T M u / 2 for a symmetric M; each part is enclosed for every
-    M in the interval matrix.  yc, U: (K, S, n); M: (K, n, n), or (K, k, n, n) per vertex (then k after S).
+    M in the interval matrix: u_i u_j lies in [-w_i w_j, w_i w_j] (i != j) and u_i^2 in [0, w_i^2].
+    yc, w: (K, S, n); M: (K, n, n), or (K, k, n, n) per vertex (then k after S).
     """
-    Yc = Interval(yc)
     if M.lo.ndim == 4:
-        Yc, U, M = Yc[:, :, None, :], U[:, :, None, :], M[:, None]  # (K, S, 1, n) and (K, 1, k, n, n)
+        yc, w, M = yc[:, :, None, :], w[:, :, None, :], M[:, None]  # (K, S, 1, n) and (K, 1, k, n, n)
     else:
         M = M[:, None]  # (K, 1, n, n)
-    slope = isum(mul(M, Yc[..., None, :]), -1)  # (.., n): sum_j M_ij yc_j
-    centre = idot(slope, Yc, -1)
-    spread = isum(isum(mul(M, mul(U[..., :, None], U[..., None, :])), -1), -1)
+    slope = isum(_point_mul(M, yc[..., None, :]), -1)  # (.., n): sum_j M_ij yc_j
+    centre = isum(_point_mul(slope, yc), -1)
+    n = yc.shape[-1]
+    eye = np.eye(n, dtype=bool)
+    with np.errstate(invalid="ignore", over="ignore"):
+        ww = up(w[..., :, None] * w[..., None, :])  # (.., n, n), >= w_i w_j
+        off = np.where(eye, 0.0, np.maximum(np.abs(M.lo), np.abs(M.hi)))
+        cross = sum_up(sum_up(up(off * ww), -1), -1)
+        d_lo = np.diagonal(np.minimum(M.lo, 0.0), axis1=-2, axis2=-1)
+        d_hi = np.diagonal(np.maximum(M.hi, 0.0), axis1=-2, axis2=-1)
+        w2 = np.diagonal(ww, axis1=-2, axis2=-1)
+        diag = isum(Interval(down(d_lo * w2), up(d_hi * w2)), -1)
+        spread = Interval(down(diag.lo - cross), up(diag.hi + cross))
     return scale(add(centre, spread), 0.5), slope
 
 
-def _linear_min(G: Interval, Y: Interval) -> np.ndarray:
-    """Lower bound of G . y over y in Y (sum over the last axis; G broadcast against Y)."""
-    return isum(mul(G, Y), -1).lo
-
-
+SUB_ELEMENTS = 4_000_000  # boxes per chunk x sub-boxes x vertices x n^2: ~32 MB per array of the sub-box models
 CHUNK_ELEMENTS = 2_000_000  # boxes per chunk x n^3 x widest layer: the third derivatives' arrays stay ~100 MB
 
 
@@ -98,10 +121,19 @@ def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, 
     fourth = fourth and fourth_available(barrier)
     width = max((W.shape[0] for W, _ in barrier.network_form().weights), default=1)
     chunk = max(1, CHUNK_ELEMENTS // (n ** (4 if fourth else 3) * width))
-    parts = [_decide(barrier, lo[i:i + chunk], hi[i:i + chunk], margin, level, fourth) for i in range(0, K, chunk)]
+    # The sub-box arrays (K x S x vertices x n^2 for the Hessian parts) stay bounded too.
+    chunk = max(1, min(chunk, SUB_ELEMENTS // (subdivisions(n) ** n * len(barrier.system.inputs.vertices) * n * n)))
+    starts = range(0, K, chunk)
+    parts = [_decide(barrier, lo[i:i + chunk], hi[i:i + chunk], margin, level, fourth) for i in starts]
     if not parts:
-        return np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int)
-    return tuple(np.concatenate([p[j] for p in parts]) for j in range(4))
+        empty = np.zeros((0, 2, n))
+        return (np.zeros(0, bool), np.zeros(0, bool), np.zeros(0), np.zeros(0, int),
+                Children(np.zeros(0, int), empty, empty, np.zeros((0, 2), bool), empty, np.zeros(0), empty))
+    kids = [p[4] for p in parts]
+    children = Children(index=np.concatenate([c.index + i for c, i in zip(kids, starts)]),
+                        **{k: np.concatenate([getattr(c, k) for c in kids])
+                           for k in ("lo", "hi", "keep", "proved", "proved_bound", "outside")})
+    return (*(np.concatenate([p[j] for p in parts]) for j in range(4)), children)
 
 
 def fourth_available(barrier) -> bool:
@@ -126,26 +158,26 @@ def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float
     m = subdivisions(n)
     mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
     at, box = hessian_enclosures(barrier, lo, hi, mid, fourth)
-    E = _edges(lo, hi, mid, m)
+    E = _edges(lo, hi, m)
     cells = np.array(list(itertools.product(range(m), repeat=n)))  # (S, n)
     axes = np.arange(n)
-    a, b = E[:, axes, cells], E[:, axes, cells + 1]  # (K, S, n)
+    a, b = down(E[:, axes, cells] - mid[:, None]), up(E[:, axes, cells + 1] - mid[:, None])  # (K, S, n), y = x - mid
     yc = np.minimum(np.maximum(0.5 * (a + b), a), b)
-    U = Interval(down(a - yc), up(b - yc))  # u = y - yc on each sub-box
+    w = up(np.maximum(yc - a, b - yc))  # |u| <= w for u = y - yc on each sub-box
     # Each model is  value + slope . u  on a sub-box: value = f0 + g . yc + (quadratic), slope = g + M yc.
-    qh, sh = _quadratic(yc, U, box["hess_h_theta"])
+    qh, sh = _quadratic(yc, w, box["hess_h_theta"])
     g_h = at["grad"][:, None, :]  # (K, 1, n)
-    h_rest = add(add(at["h_theta"][:, None], idot(g_h, Interval(yc), -1)), qh)  # (K, S)
+    h_rest = add(add(at["h_theta"][:, None], isum(_point_mul(g_h, yc), -1)), qh)  # (K, S)
     gh = add(g_h, sh)  # (K, S, n)
-    h_hi = up(h_rest.hi + (-_linear_min(Interval(-gh.hi, -gh.lo), U)))
+    h_hi = up(h_rest.hi + _mag_dot_up(gh.lo, gh.hi, w))
     outside = h_hi < level  # (K, S)
     # c_v on each sub-box: lower bounds on {h_theta >= level} by the Lagrangian
-    qc, sc = _quadratic(yc, U, box["hess_c_v"])  # (K, S, k), (K, S, k, n)
+    qc, sc = _quadratic(yc, w, box["hess_c_v"])  # (K, S, k), (K, S, k, n)
     g_c = at["grad_c_v"][:, None, :, :]  # (K, 1, k, n)
-    c_rest = add(add(at["c_v"][:, None, :], idot(g_c, Interval(yc[:, :, None, :]), -1)), qc)  # (K, S, k)
+    c_rest = add(add(at["c_v"][:, None, :], isum(_point_mul(g_c, yc[:, :, None, :]), -1)), qc)  # (K, S, k)
     gc = add(g_c, sc)  # (K, S, k, n)
-    Uv = U[:, :, None, :]
-    best = down(_linear_min(gc, Uv) + c_rest.lo)  # lam = 0
+    wv = w[:, :, None, :]
+    best = down(c_rest.lo - _mag_dot_up(gc.lo, gc.hi, wv))  # lam = 0
     mid_gc = 0.5 * (gc.lo + gc.hi)
     mid_gh = 0.5 * (gh.lo + gh.hi)[:, :, None, :]
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -153,12 +185,15 @@ def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float
         proj = np.sum(mid_gc * mid_gh, axis=-1) / np.sum(mid_gh * mid_gh, axis=-1)
     candidates = [*ratios, *(proj * f for f in _LAMBDA_SCALES)]
     h_shift = sub(h_rest, Interval(np.float64(level)))[:, :, None]  # (K, S, 1)
+    gh_lo, gh_hi = gh.lo[:, :, None, :], gh.hi[:, :, None, :]
     for lam in candidates:
-        L = Interval(np.where(np.isfinite(lam) & (lam > 0), lam, 0.0))  # (K, S, k)
+        L = np.where(np.isfinite(lam) & (lam > 0), lam, 0.0)  # (K, S, k), a point >= 0
         with np.errstate(invalid="ignore", over="ignore"):
-            G = sub(gc, mul(L[..., None], Interval(gh.lo[:, :, None, :], gh.hi[:, :, None, :])))
-            const = sub(c_rest, mul(L, h_shift))
-            low = down(const.lo + _linear_min(G, Uv))
+            # G = gc - L gh and const = c_rest - L (h_rest - level), rounded outward (L >= 0)
+            G_lo = down(gc.lo - up(L[..., None] * gh_hi))
+            G_hi = up(gc.hi - down(L[..., None] * gh_lo))
+            const_lo = down(c_rest.lo - up(L * h_shift.hi))
+            low = down(const_lo - _mag_dot_up(G_lo, G_hi, wv))
         best = np.maximum(best, np.where(np.isnan(low), -np.inf, low))
     lower = np.max(best, axis=2)  # (K, S): c >= max_v c_v
     ok = lower > margin if margin == 0 else lower >= margin
@@ -166,7 +201,52 @@ def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float
     all_out = outside.all(axis=1)
     proved = decided.all(axis=1) & ~all_out
     bound = np.where(proved, np.min(np.where(outside, np.inf, lower), axis=1), np.nan)
-    return proved, all_out, bound, np.where(proved | all_out, -1, _split_axis(box, lo, hi, barrier))
+    axis = np.where(proved | all_out, -1, _split_axis(box, lo, hi, barrier))
+    cut = np.full(K, m // 2)
+    return proved, all_out, bound, axis, _children(E, cells, decided, outside, lower, axis, cut, m)
+
+
+def _hull_extent(cells: np.ndarray, mine: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
+    """Index ranges [lo, hi) per axis of the sub-boxes in ``mine`` (..., S) -> (..., n) each."""
+    big = np.where(mine[..., None], cells, m)
+    small = np.where(mine[..., None], cells, -1)
+    return big.min(axis=-2), small.max(axis=-2) + 1
+
+
+def _children(E: np.ndarray, cells: np.ndarray, decided: np.ndarray, outside: np.ndarray, lower: np.ndarray,
+              axis: np.ndarray, cut: np.ndarray, m: int) -> Children:
+    """The undecided boxes' two parts (sub-boxes below and above ``cut`` along ``axis``), each shrunk to the
+    hull of its undecided sub-boxes.
+
+    The decided sub-boxes outside both hulls become pieces (``certify.search.Children``); the hulls'
+    edges are sub-box edges, so pieces and hulls tile the box.  Rows: the undecided boxes (axis >= 0).
+    """
+    rows = np.flatnonzero(axis >= 0)
+    K, n = len(rows), cells.shape[1]
+    und = ~decided[rows]  # (J, S)
+    part = (cells[:, axis[rows]].T >= cut[rows, None]).astype(int)  # (J, S): the upper part along the split axis
+    P = 2
+    lo_idx = np.zeros((K, P, n), dtype=int)
+    hi_idx = np.zeros((K, P, n), dtype=int)
+    keep = np.zeros((K, P), dtype=bool)
+    inside_hull = np.zeros(und.shape, dtype=bool)
+    for h in range(P):
+        mine = und & (part == h)  # (J, S)
+        keep[:, h] = mine.any(axis=1)
+        lo_idx[:, h], hi_idx[:, h] = _hull_extent(cells, mine, m)
+        within = np.all((cells[None] >= lo_idx[:, h, None]) & (cells[None] < hi_idx[:, h, None]), axis=2)
+        inside_hull |= within & keep[:, h, None]
+    Er = E[rows]  # (J, n, m + 1)
+    ax = np.arange(n)
+    safe_lo, safe_hi = np.minimum(lo_idx, m), np.clip(hi_idx, 0, m)
+    clo = np.stack([Er[np.arange(K)[:, None], ax, safe_lo[:, h]] for h in range(P)], axis=1)  # (J, P, n)
+    chi = np.stack([Er[np.arange(K)[:, None], ax, safe_hi[:, h]] for h in range(P)], axis=1)
+    jj, ss = np.nonzero(~inside_hull)  # decided sub-boxes in neither hull
+    plo, phi = Er[jj[:, None], ax, cells[ss]], Er[jj[:, None], ax, cells[ss] + 1]  # (P, n)
+    out_piece = outside[rows][jj, ss]
+    boxes = np.stack([plo, phi], axis=1)
+    return Children(index=rows, lo=clo, hi=chi, keep=keep, proved=boxes[~out_piece],
+                    proved_bound=lower[rows][jj, ss][~out_piece], outside=boxes[out_piece])
 
 
 def _split_axis(box: dict, lo: np.ndarray, hi: np.ndarray, barrier) -> np.ndarray:

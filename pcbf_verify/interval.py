@@ -460,6 +460,14 @@ def isum(a: Interval, axis: int) -> Interval:
         return Interval(down(lo - up(elo)), up(hi + up(ehi)))
 
 
+def sum_up(t: np.ndarray, axis: int = -1) -> np.ndarray:
+    """An upper bound of the exact sum of non-negative floats along an axis (``isum``'s error bound; NaN stays)."""
+    n = t.shape[axis]
+    with np.errstate(invalid="ignore", over="ignore"):
+        total = np.sum(t, axis=axis)
+        return up(total + up((n + 1) * 2 * _U * total + n * _TINY))
+
+
 def idot(a: Interval, b: Interval, axis: int = -1) -> Interval:
     """Return sum(a * b) along an axis."""
     return isum(mul(a, b), axis)

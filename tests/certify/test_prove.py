@@ -407,7 +407,7 @@ def test_linear_budget_ends_inconclusive_never_certified():
     in full it passes with linear bounds (and the second-order form) in fewer boxes than intervals alone (the
     same verdict)."""
     barrier = load_model("reports/double_integrator/model.pt").barrier
-    short = prove(barrier, max_boxes=3000, linear=True, split="gap")
+    short = prove(barrier, max_boxes=1500, linear=True, split="gap")
     assert short.status == "inconclusive" and short.figures["undecided_boxes"] > 0 and short.figures["undecided"]
     plain = prove(barrier, max_seconds=120, linear=False, split="widest", second_order=False)  # intervals alone
     fast = prove(barrier, max_seconds=120, linear=True, split="gap")

@@ -143,8 +143,9 @@ def test_quadratic_decisions_hold_on_sampled_points(name, activation, weight_sca
     lo, hi = _boxes(barrier.system, rng, 64, log_width)
     lo, hi = np.maximum(lo, barrier.system.lo), np.minimum(hi, barrier.system.hi)
     margin = 0.0
-    proved, outside, bound, axis = decide_second_order(barrier, lo, hi, margin, level, fourth)
+    proved, outside, bound, axis, children = decide_second_order(barrier, lo, hi, margin, level, fourth)
     assert not np.any(proved & outside)
+    assert np.array_equal(children.index, np.flatnonzero(~(proved | outside)))
     assert np.all((axis == -1) | ~(proved | outside)) and np.all((axis >= -1) & (axis < barrier.system.n))
     n = barrier.system.n
     for b in range(len(lo)):
@@ -156,6 +157,64 @@ def test_quadratic_decisions_hold_on_sampled_points(name, activation, weight_sca
         if proved[b] and inside.any():
             assert ev["c"][inside].min() > margin
             assert ev["c"][inside].min() >= bound[b] - 1e-9
+    _check_pieces(barrier, children, margin, level, rng)
+
+
+def _volume(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    return np.prod(hi - lo, axis=-1)
+
+
+def _check_pieces(barrier, children, margin: float, level: float, rng) -> None:
+    """The decided pieces hold on sampled points (proved: c > margin where h_theta >= level; outside: h_theta < level)."""
+    n = barrier.system.n
+    for boxes, proved_piece in ((children.proved, True), (children.outside, False)):
+        for j, (plo, phi) in enumerate(boxes[:200]):
+            pts = plo + (phi - plo) * rng.random((50, n))
+            ev = barrier.evaluate(pts)
+            inside = ev["h_theta"] >= level
+            if not proved_piece:
+                assert not inside.any()
+            elif inside.any():
+                assert ev["c"][inside].min() > margin
+                assert ev["c"][inside].min() >= children.proved_bound[j] - 1e-9
+
+
+@pytest.mark.parametrize("name", ["double_integrator", "dubins_car"])
+def test_undecided_boxes_are_tiled_by_their_pieces_and_shrunk_halves(name):
+    # Per undecided box: the kept halves and the decided pieces tile it (volumes add up, every sampled
+    # point of the box lies in one of them), the halves lie inside their side of the split axis' cut,
+    # and the pieces hold on sampled points.
+    barrier = _barrier(name, "tanh", (8, 8), 1.0, 3)
+    rng = np.random.default_rng(3)
+    lo, hi = _boxes(barrier.system, rng, 200, -1.5)
+    lo, hi = np.maximum(lo, barrier.system.lo), np.minimum(hi, barrier.system.hi)
+    proved, outside, _, axis, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
+    undecided = np.flatnonzero(~(proved | outside))[:12]
+    assert len(undecided) >= 4
+    shrunk = 0
+    for b in undecided:
+        _, _, _, ax, ch = decide_second_order(barrier, lo[b:b + 1], hi[b:b + 1], 0.0, 0.0)
+        assert ch.index.tolist() == [0] and ax[0] == axis[b]
+        kept = [(ch.lo[0, h], ch.hi[0, h]) for h in (0, 1) if ch.keep[0, h]]
+        assert kept, "an undecided box has an undecided sub-box"
+        parts = [*kept, *zip(ch.proved[:, 0], ch.proved[:, 1]), *zip(ch.outside[:, 0], ch.outside[:, 1])]
+        total = sum(float(_volume(a, c)) for a, c in parts)
+        assert total == pytest.approx(float(_volume(lo[b], hi[b])), rel=1e-9)
+        for a, c in parts:
+            assert np.all(a >= lo[b]) and np.all(c <= hi[b]) and np.all(a <= c)
+        cut = 0.5 * (lo[b, ax[0]] + hi[b, ax[0]])
+        if ch.keep[0, 0]:
+            assert ch.hi[0, 0, ax[0]] <= cut + 1e-12 * abs(cut) + 1e-300
+        if ch.keep[0, 1]:
+            assert ch.lo[0, 1, ax[0]] >= cut - 1e-12 * abs(cut) - 1e-300
+        pts = lo[b] + (hi[b] - lo[b]) * rng.random((500, barrier.system.n))
+        covered = np.zeros(len(pts), dtype=bool)
+        for a, c in parts:
+            covered |= np.all((pts >= a) & (pts <= c), axis=1)
+        assert covered.all()
+        shrunk += sum(float(_volume(a, c)) for a, c in kept) < 0.999 * float(_volume(lo[b], hi[b]))
+        _check_pieces(barrier, ch, 0.0, 0.0, rng)
+    assert shrunk > 0  # not vacuous: the halves do shrink
 
 
 def test_a_violating_box_is_never_proved():
@@ -168,12 +227,14 @@ def test_a_violating_box_is_never_proved():
     assert len(bad) > 10
     for half in (1e-4, 1e-2, 0.3):
         for fourth in (False, True):
-            proved, _, _, _ = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0, fourth)
+            proved, _, _, _, children = decide_second_order(barrier, bad - half, bad + half, 0.0, 0.0, fourth)
             assert not proved.any()
+            for plo, phi in children.proved:  # no decided piece holds a confirmed violation
+                assert not np.any(np.all((bad >= plo) & (bad <= phi), axis=1))
 
 
 def test_subdivisions_and_availability():
-    assert [subdivisions(n) for n in (1, 2, 3, 4, 6, 7)] == [8, 8, 4, 2, 2, 0]
+    assert [subdivisions(n) for n in (1, 2, 3, 4, 6, 7)] == [32, 32, 4, 2, 2, 0]
     assert available(_barrier("double_integrator", "tanh", (4,), 1.0, 0))
     assert not available(_barrier("quadrotor", "tanh", (4,), 1.0, 0))  # 12 states: 2^12 sub-boxes
     assert fourth_available(_barrier("dubins_car", "tanh", (4,), 1.0, 0))
@@ -197,6 +258,6 @@ def test_the_form_decides_boxes_on_random_networks():
         barrier = _barrier(name, "tanh", (8, 8), 1.0, 1)
         rng = np.random.default_rng(1)
         lo, hi = _boxes(barrier.system, rng, 64, -2.0)
-        proved, outside, _, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
+        proved, outside, _, _, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
         counts += [proved.sum(), outside.sum(), len(lo)]
     assert counts[0] > 0.1 * counts[2] and counts[1] > 0.1 * counts[2]
