@@ -202,8 +202,7 @@ def _decide(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float
     proved = decided.all(axis=1) & ~all_out
     bound = np.where(proved, np.min(np.where(outside, np.inf, lower), axis=1), np.nan)
     axis = np.where(proved | all_out, -1, _split_axis(box, lo, hi, barrier))
-    cut = np.full(K, m // 2)
-    return proved, all_out, bound, axis, _children(E, cells, decided, outside, lower, axis, cut, m)
+    return proved, all_out, bound, axis, _children(E, cells, decided, outside, lower, axis, m)
 
 
 def _hull_extent(cells: np.ndarray, mine: np.ndarray, m: int) -> tuple[np.ndarray, np.ndarray]:
@@ -214,39 +213,58 @@ def _hull_extent(cells: np.ndarray, mine: np.ndarray, m: int) -> tuple[np.ndarra
 
 
 def _children(E: np.ndarray, cells: np.ndarray, decided: np.ndarray, outside: np.ndarray, lower: np.ndarray,
-              axis: np.ndarray, cut: np.ndarray, m: int) -> Children:
-    """The undecided boxes' two parts (sub-boxes below and above ``cut`` along ``axis``), each shrunk to the
-    hull of its undecided sub-boxes.
+              axis: np.ndarray, m: int) -> Children:
+    """The undecided boxes' two halves along ``axis``, each shrunk to the hull of its undecided sub-boxes.
 
-    The decided sub-boxes outside both hulls become pieces (``certify.search.Children``); the hulls'
-    edges are sub-box edges, so pieces and hulls tile the box.  Rows: the undecided boxes (axis >= 0).
+    What a half holds outside its hull is cut into at most 2n slabs (below and above the hull along each
+    axis in turn), each a block of decided sub-boxes: an outside piece when all of them are outside, else a
+    proved piece with the smallest bound of its sub-boxes that are not.  Hull and slab edges are sub-box
+    edges, so the halves' hulls and the pieces tile the box.  Rows: the undecided boxes (axis >= 0).
     """
     rows = np.flatnonzero(axis >= 0)
-    K, n = len(rows), cells.shape[1]
-    und = ~decided[rows]  # (J, S)
-    part = (cells[:, axis[rows]].T >= cut[rows, None]).astype(int)  # (J, S): the upper part along the split axis
-    P = 2
-    lo_idx = np.zeros((K, P, n), dtype=int)
-    hi_idx = np.zeros((K, P, n), dtype=int)
-    keep = np.zeros((K, P), dtype=bool)
-    inside_hull = np.zeros(und.shape, dtype=bool)
-    for h in range(P):
-        mine = und & (part == h)  # (J, S)
+    J, n = len(rows), cells.shape[1]
+    und, out, low = ~decided[rows], outside[rows], lower[rows]  # (J, S)
+    upper = cells[:, axis[rows]].T >= m // 2  # (J, S): in the upper half along the split axis
+    start = np.zeros((J, 2, n), dtype=int)  # each half's index range [start, stop) per axis
+    stop = np.full((J, 2, n), m, dtype=int)
+    start[np.arange(J), 1, axis[rows]] = m // 2
+    stop[np.arange(J), 0, axis[rows]] = m // 2
+    lo_idx, hi_idx = start.copy(), stop.copy()
+    keep = np.zeros((J, 2), dtype=bool)
+    for h in (0, 1):
+        mine = und & (upper == bool(h))
         keep[:, h] = mine.any(axis=1)
-        lo_idx[:, h], hi_idx[:, h] = _hull_extent(cells, mine, m)
-        within = np.all((cells[None] >= lo_idx[:, h, None]) & (cells[None] < hi_idx[:, h, None]), axis=2)
-        inside_hull |= within & keep[:, h, None]
+        a, b = _hull_extent(cells, mine, m)
+        # A fully decided half gets the empty hull [stop, stop): its first slab is all of it, the rest are empty.
+        lo_idx[:, h] = np.where(keep[:, h, None], a, stop[:, h])
+        hi_idx[:, h] = np.where(keep[:, h, None], b, stop[:, h])
+    # Slabs: for axis i in turn, the part of the current range below and above the hull along i.
+    slabs = []
+    cur_lo, cur_hi = start.copy(), stop.copy()
+    for i in range(n):
+        below_lo, below_hi = cur_lo.copy(), cur_hi.copy()
+        below_hi[..., i] = np.minimum(lo_idx[..., i], cur_hi[..., i])
+        above_lo, above_hi = cur_lo.copy(), cur_hi.copy()
+        above_lo[..., i] = np.maximum(hi_idx[..., i], cur_lo[..., i])
+        slabs += [(below_lo, below_hi), (above_lo, above_hi)]
+        cur_lo[..., i] = np.maximum(cur_lo[..., i], lo_idx[..., i])
+        cur_hi[..., i] = np.minimum(cur_hi[..., i], hi_idx[..., i])
+    slo = np.stack([s_[0] for s_ in slabs], axis=2).reshape(J, 4 * n, n)  # (J, 2 halves x 2n slabs, n)
+    shi = np.stack([s_[1] for s_ in slabs], axis=2).reshape(J, 4 * n, n)
+    nonempty = np.all(shi > slo, axis=2)  # (J, Q)
+    member = np.all((cells[None, None] >= slo[:, :, None]) & (cells[None, None] < shi[:, :, None]), axis=3)  # (J, Q, S)
+    all_out = np.all(~member | out[:, None], axis=2)
+    bound = np.min(np.where(member & ~out[:, None], low[:, None], np.inf), axis=2)
     Er = E[rows]  # (J, n, m + 1)
     ax = np.arange(n)
-    safe_lo, safe_hi = np.minimum(lo_idx, m), np.clip(hi_idx, 0, m)
-    clo = np.stack([Er[np.arange(K)[:, None], ax, safe_lo[:, h]] for h in range(P)], axis=1)  # (J, P, n)
-    chi = np.stack([Er[np.arange(K)[:, None], ax, safe_hi[:, h]] for h in range(P)], axis=1)
-    jj, ss = np.nonzero(~inside_hull)  # decided sub-boxes in neither hull
-    plo, phi = Er[jj[:, None], ax, cells[ss]], Er[jj[:, None], ax, cells[ss] + 1]  # (P, n)
-    out_piece = outside[rows][jj, ss]
-    boxes = np.stack([plo, phi], axis=1)
-    return Children(index=rows, lo=clo, hi=chi, keep=keep, proved=boxes[~out_piece],
-                    proved_bound=lower[rows][jj, ss][~out_piece], outside=boxes[out_piece])
+    jj = np.arange(J)[:, None]
+    clo = np.stack([Er[jj, ax, np.minimum(lo_idx[:, h], m)] for h in (0, 1)], axis=1)  # (J, 2, n)
+    chi = np.stack([Er[jj, ax, np.clip(hi_idx[:, h], 0, m)] for h in (0, 1)], axis=1)
+    qj, qq = np.nonzero(nonempty)
+    boxes = np.stack([Er[qj[:, None], ax, slo[qj, qq]], Er[qj[:, None], ax, shi[qj, qq]]], axis=1)  # (P, 2, n)
+    is_out = all_out[qj, qq]
+    return Children(index=rows, lo=clo, hi=chi, keep=keep, proved=boxes[~is_out], proved_bound=bound[qj, qq][~is_out],
+                    outside=boxes[is_out])
 
 
 def _split_axis(box: dict, lo: np.ndarray, hi: np.ndarray, barrier) -> np.ndarray:
