@@ -55,12 +55,15 @@ class LoopConfig:
     expand_iterations: int = 0  # after a certified round: Pareto steps that try to grow C (0: stop at the first certificate)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
     grow_scales: tuple = (0.98, 0.99, 0.995)  # after the certificate: output scales s < 1 tried, largest C first
+    grow_passes: int = 3  # ... again on the scaled network while the smallest scale certifies, at most this often
     grow_proof_seconds: float = 300.0  # backstop of each scaled try's proof ...
     grow_proof_boxes: int = 30_000  # ... whose budget is its boxes (a scaled set needing 3x the boxes of C: refused)
 
     def __post_init__(self):
         if self.rounds < 1 or self.fast_grid < 2 or self.starts < 0 or self.finetune_iterations < 1:
             raise ValueError("rounds >= 1, fast_grid >= 2, starts >= 0 and finetune_iterations >= 1 are required")
+        if isinstance(self.grow_passes, bool) or not isinstance(self.grow_passes, int) or self.grow_passes < 0:
+            raise ValueError("grow_passes must be an integer >= 0")
         self.grow_scales = tuple(float(v) for v in self.grow_scales)
         if not all(0 < v < 1 for v in self.grow_scales):
             raise ValueError("grow_scales must lie in (0, 1)")
@@ -393,30 +396,41 @@ def _grow_by_scaling(run: _LoopRun) -> None:
     leaves slack in c on C's boundary (its training margin is above the certified margin);
     this spends part of it on a larger set (measured on the double integrator: scale 0.995
     adds 0.1 point of the kernel, 0.98 would add 0.35 but is refuted).
+
+    When the smallest scale certifies at once, there may be slack left: the scales are tried again
+    on the network just certified, at most ``loop.grow_passes`` passes in all (measured on the
+    inverted pendulum, seed 4: 0.98 certified first, then 0.98 x 0.99 from 96.96 % to 97.09 %).
+    Each try is labelled with its scale of the network as trained.
     """
     loop, trainer = run.loop, run.trainer
     budget = replace(loop, proof_max_seconds=min(loop.proof_max_seconds, loop.grow_proof_seconds),
                      proof_max_boxes=min(loop.proof_max_boxes, loop.grow_proof_boxes))
-    base = trainer.barrier
-    for scale in sorted(loop.grow_scales):
-        if run.out_of_time():
-            break
-        t0 = time.perf_counter()
-        index = len(run.records)
-        candidate = scaled_copy(base, scale)
-        record, certified, _, _ = _checked_round(run, candidate, budget, run.config.seed + index, index,
-                                                 f"scale {scale:g}")
-        record.seconds = time.perf_counter() - t0
-        run.records.append(record)
-        _say_round(run.verbose, record)
-        state = {k: v.detach().clone() for k, v in candidate.mlp.state_dict().items()}
-        kept = _kept_best(run.best, record, state)
-        if kept is not run.best:
-            run.best = kept
-            trainer.barrier.mlp.load_state_dict(state)
-        _save(run, state)
-        if certified:
-            break
+    base, total = trainer.barrier, 1.0
+    for _ in range(loop.grow_passes):
+        first_certified = None
+        for position, scale in enumerate(sorted(loop.grow_scales)):
+            if run.out_of_time():
+                return
+            t0 = time.perf_counter()
+            index = len(run.records)
+            candidate = scaled_copy(base, scale)
+            record, certified, _, _ = _checked_round(run, candidate, budget, run.config.seed + index, index,
+                                                     f"scale {total * scale:.6g}")
+            record.seconds = time.perf_counter() - t0
+            run.records.append(record)
+            _say_round(run.verbose, record)
+            state = {k: v.detach().clone() for k, v in candidate.mlp.state_dict().items()}
+            kept = _kept_best(run.best, record, state)
+            if kept is not run.best:
+                run.best = kept
+                trainer.barrier.mlp.load_state_dict(state)
+            _save(run, state)
+            if certified:
+                first_certified = position == 0
+                base, total = candidate, total * scale
+                break
+        if not first_certified:
+            return
 
 
 def _expand(trainer: Trainer, loop: LoopConfig, verbose: bool, index: int) -> None:

@@ -172,6 +172,30 @@ def test_growth_by_scaling_keeps_the_first_scale_that_certifies(tmp_path):
     assert "after 1 round and 2 scale checks" in result.summary_line()
 
 
+def test_growth_by_scaling_tries_again_while_the_smallest_scale_certifies(tmp_path):
+    """0.9 certifies at once, so the scales are tried again on the 0.9-scaled network: 0.81 is refuted,
+    0.855 certifies and is kept; the pass that certified with its second try is the last."""
+    system = get_system("double_integrator")
+    seen = []
+    checks = _fake_checks(iter([(True, 50.0), (True, 52.0), (False, 55.0), (True, 54.0)]), seen)
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.95, 0.9)),
+                      tmp_path / "m.pt", verbose=False, checks=checks)
+    assert [(r.kind, r.certified) for r in result.rounds] == [
+        ("round", True), ("scale 0.9", True), ("scale 0.81", False), ("scale 0.855", True)]
+    w_last = seen[0][-2]
+    assert torch.allclose(seen[2][-2], 0.81 * w_last) and torch.allclose(seen[3][-2], 0.855 * w_last)
+    saved = load_model(tmp_path / "m.pt")
+    assert saved.payload["loop"]["best"]["round"] == 3
+    assert torch.allclose(_weights(saved.barrier)[-2], 0.855 * w_last)
+    once = _fake_checks(iter([(True, 50.0), (True, 52.0)]), [])
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.9,),
+                                                             grow_passes=1), tmp_path / "n.pt", verbose=False, checks=once)
+    assert [r.kind for r in result.rounds] == ["round", "scale 0.9"]  # one pass only
+    with pytest.raises(ValueError):
+        LoopConfig(grow_passes=-1)
+
+
 def test_growth_by_scaling_never_replaces_the_certificate_with_a_refuted_try(tmp_path):
     system = get_system("double_integrator")
     seen = []
