@@ -59,6 +59,11 @@ class TrainConfig:
     shrink_factor: float = 0.75  # a fine-tune that ends with C below this times its start counts as shrinking ...
     shrink_volume_boost: float = 4.0  # ... and the fine-tune's volume weight grows by this (at most 3 times)
     final_volume_weight: float = 0.05
+    # Homotopy on the input bounds: the feasibility loss sees U scaled about its centre by this factor at step 0,
+    # falling geometrically to 1 over the first ``homotopy_fraction`` of the iterations (1: off).  A start where C = S
+    # is nearly valid, whose boundary then follows the kernel as it grows in (docs/training.md).
+    input_homotopy: float = 1.0
+    homotopy_fraction: float = 0.5
     seed: int = 0
     log_every: int = 10
 
@@ -94,6 +99,8 @@ class TrainConfig:
             raise ValueError("0 <= collapse_fraction < 1 and 0 < restart_feas_factor <= 1 are required")
         if not (0 < self.shrink_factor <= 1 and self.shrink_volume_boost >= 1):
             raise ValueError("0 < shrink_factor <= 1 and shrink_volume_boost >= 1 are required")
+        if not (self.input_homotopy >= 1 and 0 < self.homotopy_fraction <= 1):
+            raise ValueError("input_homotopy must be >= 1 and 0 < homotopy_fraction <= 1")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
         object.__setattr__(self, "hidden", tuple(int(w) for w in self.hidden))

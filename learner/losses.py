@@ -33,7 +33,8 @@ def volume_loss(
 
 
 def feasibility_terms(
-    barrier: NeuralBarrier, x: torch.Tensor, values: dict, margin: float, band: float = 0.0, exit_weight: float = 0.0
+    barrier: NeuralBarrier, x: torch.Tensor, values: dict, margin: float, band: float = 0.0, exit_weight: float = 0.0,
+    vertices: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """Per-point feasibility loss, the mask of points counted, and c.
 
@@ -49,8 +50,10 @@ def feasibility_terms(
     which is exactly where C still coincides with S and violating points sit on
     S's boundary (measured on the pendulum: a training run could not push them out
     and collapsed C instead).
+
+    ``vertices`` replaces the input polytope's vertices in c (the trainer's homotopy on the input bounds).
     """
-    c, h_theta = barrier.condition_torch(x, values, create_graph=True)
+    c, h_theta = barrier.condition_torch(x, values, create_graph=True, vertices=vertices)
     counted = (h_theta >= -band).detach()
     violating = (counted & (c < margin)).detach()
     hinge = torch.relu(margin - c) * counted

@@ -160,7 +160,9 @@ class Trainer:
             loss_vol = volume_loss(self.barrier, x_s[inside], units=cfg.volume_units)
         else:
             loss_vol = volume_loss(self.barrier, x_s, v_s["h"], cfg.volume_clamp, cfg.volume_leak, cfg.volume_units)
-        parts = [feasibility_terms(self.barrier, x, v, self.margin, cfg.band, w) for x, v, w in self._feasibility_batches(x_s, v_s)]
+        vertices = self.training_vertices()
+        parts = [feasibility_terms(self.barrier, x, v, self.margin, cfg.band, w, vertices)
+                 for x, v, w in self._feasibility_batches(x_s, v_s)]
         hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
         if cfg.feasibility_per == "S" and phase != "feasibility":
             # Per sample of S (an option, not the default) where the two losses are traded: L_feas is an
@@ -179,6 +181,23 @@ class Trainer:
             "violation_fraction": float(((c.detach() < self.margin) & counted).sum() / max(int(counted.sum()), 1)),
         }
         return loss_vol, loss_feas, stats
+
+    def input_scale(self) -> float:
+        """The homotopy's scale of U at the current step: input_homotopy at step 0, geometrically down to 1."""
+        cfg = self.config
+        span = cfg.homotopy_fraction * cfg.iterations
+        if cfg.input_homotopy <= 1 or self.step_count >= span:
+            return 1.0
+        return float(cfg.input_homotopy ** (1.0 - self.step_count / span))
+
+    def training_vertices(self) -> torch.Tensor | None:
+        """U's vertices scaled about their centre by ``input_scale()`` for the feasibility loss (None: U itself)."""
+        scale = self.input_scale()
+        if scale == 1.0:
+            return None
+        V = self.barrier.vertices
+        centre = V.mean(dim=0)
+        return centre + scale * (V - centre)
 
     def step(self, phase: str) -> dict:
         cfg = self.config

@@ -247,16 +247,23 @@ class NeuralBarrier(nn.Module, Barrier):
             y, jy = y.detach(), jy.detach()
         return sysvals["h"] - y * y, sysvals["grad_h"] - 2 * y[:, None] * jy
 
-    def vertex_conditions(self, x: torch.Tensor, sysvals: dict, create_graph: bool = False):
-        """c_v(x) for every vertex (N, k) and h_theta (N,)."""
+    def vertex_conditions(self, x: torch.Tensor, sysvals: dict, create_graph: bool = False,
+                          vertices: torch.Tensor | None = None):
+        """c_v(x) for every vertex (N, k) and h_theta (N,).
+
+        ``vertices`` (k, m) replaces the input polytope's vertices: only training passes it (the learner's
+        homotopy on the input bounds); every check uses the system's own.
+        """
         h_theta, grad = self.h_and_grad(x, sysvals, create_graph)
         lf = (grad * sysvals["f"]).sum(dim=1)
         lg = torch.einsum("ni,nim->nm", grad, sysvals["g"])
-        return lf[:, None] + lg @ self.vertices.T + self.alpha(h_theta)[:, None], h_theta
+        V = self.vertices if vertices is None else vertices
+        return lf[:, None] + lg @ V.T + self.alpha(h_theta)[:, None], h_theta
 
-    def condition_torch(self, x: torch.Tensor, sysvals: dict, create_graph: bool = False):
-        """c(x) = max_v c_v(x) (N,) and h_theta (N,)."""
-        cv, h_theta = self.vertex_conditions(x, sysvals, create_graph)
+    def condition_torch(self, x: torch.Tensor, sysvals: dict, create_graph: bool = False,
+                        vertices: torch.Tensor | None = None):
+        """c(x) = max_v c_v(x) (N,) and h_theta (N,) (``vertices``: see ``vertex_conditions``)."""
+        cv, h_theta = self.vertex_conditions(x, sysvals, create_graph, vertices)
         return cv.max(dim=1).values, h_theta
 
     # numpy-batched public API -------------------------------------------------

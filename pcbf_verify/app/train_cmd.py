@@ -122,6 +122,8 @@ def build_parser():
                    help="eps_ub grows at most to this times its first value ('none': unbounded)")
     p.add_argument("--lambda-feas", type=_finite_float, default=d.lambda_feas)
     p.add_argument("--lambda-vol", type=_finite_float, default=d.lambda_vol)
+    p.add_argument("--input-homotopy", type=_finite_float, default=d.input_homotopy,
+                   help="training sees U scaled by this about its centre at first, falling to 1 over the first half (1: off)")
     p.add_argument("--beta", type=_finite_float, default=d.beta)
     p.add_argument("--eps-lb", type=_finite_float, default=d.eps_lb)
     p.add_argument("--eps-ub", type=_finite_float, default=d.eps_ub)
@@ -216,6 +218,7 @@ def _config_from_args(args):
             eps_cap=args.eps_cap,
             lambda_feas=args.lambda_feas,
             lambda_vol=args.lambda_vol,
+            input_homotopy=args.input_homotopy,
             beta=args.beta,
             eps_lb=args.eps_lb,
             eps_ub=args.eps_ub,
