@@ -27,7 +27,7 @@ import torch
 from benchmarks.machine import machine, machine_line
 
 SYSTEMS = ["double_integrator", "inverted_pendulum", "pendulum_lqr", "dubins_car"]
-ROUNDS = 10  # the loop stops at its first certificate (then scale checks), so rounds past it cost only uncertified runs
+ROUNDS = 15  # the loop stops at its first certificate (then scale checks), so rounds past it cost only uncertified runs
 ROOT = Path(__file__).resolve().parent.parent
 
 

@@ -4,7 +4,7 @@
 # pcbf-train exits 1 when the loop ends without a certificate (the model file is still written);
 # that is a result, not a failure of this script, so the report is written either way and
 # pcbf-certify's exit code (0 certified, 1 refuted, 3 inconclusive) is the script's.
-# Environment: PCBF_SYSTEM (default double_integrator), PCBF_ROUNDS (default 6),
+# Environment: PCBF_SYSTEM (default double_integrator), PCBF_ROUNDS (default 10),
 # PCBF_TRAIN_ARGS (extra pcbf-train flags), PCBF_RUNS (output folder, default runs/).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -16,7 +16,7 @@ REPORT="$RUNS/$SYSTEM/report"
 mkdir -p "$RUNS/$SYSTEM"
 # shellcheck disable=SC2086  # PCBF_TRAIN_ARGS is a list of flags
 train=0
-.venv/bin/pcbf-train "$SYSTEM" --rounds "${PCBF_ROUNDS:-6}" ${PCBF_TRAIN_ARGS:-} -o "$MODEL" || train=$?
+.venv/bin/pcbf-train "$SYSTEM" --rounds "${PCBF_ROUNDS:-10}" ${PCBF_TRAIN_ARGS:-} -o "$MODEL" || train=$?
 case "$train" in
   0) echo "main.sh: pcbf-train: the loop ended with a certified model" ;;
   1) echo "main.sh: pcbf-train: the loop ended without a certificate (exit 1); certifying the last model anyway" ;;

@@ -8,7 +8,7 @@
 # Environment:
 #   PCBF_REPORTS_DIR   where the reports go (default reports/; a smoke test points it into /tmp)
 #   PCBF_SYSTEMS       systems to run (default "double_integrator inverted_pendulum")
-#   PCBF_ROUNDS        learn-verify rounds (default 6)
+#   PCBF_ROUNDS        learn-verify rounds (default 10)
 #   PCBF_TRAIN_ARGS    extra pcbf-train flags, e.g. "--iterations 50" for a smoke test
 #   PCBF_CERTIFY_ARGS  extra pcbf-certify flags
 #   PCBF_RECERTIFY     if set: no training; certify the model already in $PCBF_REPORTS_DIR/<system>/model.pt
@@ -32,7 +32,7 @@ for system in ${PCBF_SYSTEMS:-double_integrator inverted_pendulum}; do
     cp "$DEST/$system/model.pt" "$model"
   else
     # shellcheck disable=SC2086  # the ARGS variables are lists of flags
-    .venv/bin/pcbf-train "$system" --rounds "${PCBF_ROUNDS:-6}" ${PCBF_TRAIN_ARGS:-} -o "$model" --quiet || train=$?
+    .venv/bin/pcbf-train "$system" --rounds "${PCBF_ROUNDS:-10}" ${PCBF_TRAIN_ARGS:-} -o "$model" --quiet || train=$?
   fi
   if [ "$train" -gt 1 ] || [ ! -f "$model" ]; then
     echo "make_reports: pcbf-train $system failed (exit $train)" >&2

@@ -51,7 +51,14 @@ class LoopConfig:
     finetune_iterations: int = 300
     neighbours: int = 16
     neighbour_radius: float = 0.01  # as a fraction of the width of X per state
-    margin_growth: float = 1.25  # the training margin grows by this after a round that is not certified
+    # The training margin grows by margin_growth after each of the first slow_margin_rounds rounds that are not
+    # certified, by late_margin_growth after later ones.  Measured (docs/training.md): 1.1 throughout certified the
+    # double integrator at 97.2-97.4 % on five seeds (1.25 throughout: 96.7-97.0 %) but left pendulum_lqr's seed 3
+    # uncertified in 10 rounds (1.25: certified in round 10); the switch after 6 slow rounds cost the double
+    # integrator's seed 1 (7 rounds failed before its certificate) 0.8 points, hence 7.
+    margin_growth: float = 1.1
+    late_margin_growth: float = 1.25
+    slow_margin_rounds: int = 7
     expand_iterations: int = 0  # after a certified round: Pareto steps that try to grow C (0: stop at the first certificate)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
     grow_scales: tuple = (0.98, 0.99, 0.995)  # after the certificate: output scales s < 1 tried, largest C first
@@ -62,6 +69,11 @@ class LoopConfig:
     def __post_init__(self):
         if self.rounds < 1 or self.fast_grid < 2 or self.starts < 0 or self.finetune_iterations < 1:
             raise ValueError("rounds >= 1, fast_grid >= 2, starts >= 0 and finetune_iterations >= 1 are required")
+        if not (self.margin_growth >= 1 and self.late_margin_growth >= 1):
+            raise ValueError("margin_growth and late_margin_growth must be >= 1")
+        if isinstance(self.slow_margin_rounds, bool) or not isinstance(self.slow_margin_rounds, int) \
+                or self.slow_margin_rounds < 0:
+            raise ValueError("slow_margin_rounds must be an integer >= 0")
         if isinstance(self.grow_passes, bool) or not isinstance(self.grow_passes, int) or self.grow_passes < 0:
             raise ValueError("grow_passes must be an integer >= 0")
         self.grow_scales = tuple(float(v) for v in self.grow_scales)
@@ -289,8 +301,11 @@ def _round(run: _LoopRun, index: int) -> bool:
         # Counterexamples (or undecided boxes) show c dipping below the certified margin where
         # the sampled training saw no violation: a larger training margin lifts c everywhere, not
         # only at the points found (measured on the double integrator: with the margin fixed,
-        # new counterexamples kept appearing beside the fixed ones for 6 rounds).
-        trainer.margin *= loop.margin_growth
+        # new counterexamples kept appearing beside the fixed ones for 6 rounds). Slowly at first (a margin
+        # larger than needed costs C), faster once the slow rounds are spent (a system whose c varies
+        # more between samples needs a larger margin; see LoopConfig).
+        failed = sum(r.kind == "round" and not r.certified for r in run.records)  # before this round's record
+        trainer.margin *= loop.margin_growth if failed < loop.slow_margin_rounds else loop.late_margin_growth
         points = np.concatenate([h for h in hard if h.size]) if any(h.size for h in hard) else np.zeros((0, system.n))
         rng = np.random.default_rng([run.config.seed, index])  # per round, so a resumed run draws the same clouds
         trainer.add_hard_points(neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng))

@@ -196,6 +196,22 @@ def test_growth_by_scaling_tries_again_while_the_smallest_scale_certifies(tmp_pa
         LoopConfig(grow_passes=-1)
 
 
+def test_the_training_margin_grows_slowly_first_then_faster(tmp_path):
+    """After each uncertified round the margin grows by margin_growth, from the slow_margin_rounds-th on by
+    late_margin_growth (the record holds the margin each round was trained with)."""
+    system = get_system("double_integrator")
+    checks = _fake_checks(iter([(False, 50.0)] * 4), [])
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    loop = LoopConfig(rounds=4, fast_grid=10, starts=1, finetune_iterations=2, margin_growth=1.1, late_margin_growth=1.5,
+                      slow_margin_rounds=2)
+    result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / "m.pt", verbose=False, checks=checks)
+    m0 = TrainConfig(**cfg).margin
+    assert [r.train_margin for r in result.rounds] == pytest.approx([m0, 1.1 * m0, 1.21 * m0, 1.815 * m0])
+    for bad in (dict(margin_growth=0.9), dict(late_margin_growth=0.5), dict(slow_margin_rounds=-1)):
+        with pytest.raises(ValueError):
+            LoopConfig(**bad)
+
+
 def test_growth_by_scaling_never_replaces_the_certificate_with_a_refuted_try(tmp_path):
     system = get_system("double_integrator")
     seen = []
