@@ -55,7 +55,8 @@ def _edges(lo: np.ndarray, hi: np.ndarray, m: int) -> np.ndarray:
     t = np.linspace(0.0, 1.0, m + 1)
     E = lo[:, :, None] + (hi - lo)[:, :, None] * t
     E[:, :, 0], E[:, :, -1] = lo, hi
-    return np.maximum.accumulate(E, axis=2)  # monotone even after rounding
+    # Monotone even after rounding, and inside [lo, hi]: no sub-box reaches out of the box its models hold on.
+    return np.minimum(np.maximum.accumulate(E, axis=2), hi[:, :, None])
 
 
 def _point_mul(M: Interval, y: np.ndarray) -> Interval:
