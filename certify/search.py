@@ -198,22 +198,21 @@ def _split(region: Region, ra, rb, rd, choice, out: Search) -> tuple | None:
 def _take_children(region: Region, ch: Children, depth: np.ndarray, out: Search) -> tuple:
     """Record the children's decided pieces; return their kept halves (lo, hi, depth) to queue.
 
-    A parent too thin to split further keeps its halves as undecided boxes instead (as ``_split`` does).
+    A half too thin to split further stays undecided (as ``_split`` leaves such boxes).
     """
-    n = region.lo.size
     if len(ch.proved):
         out.proved.append(ch.proved)
         out.bounds.append(ch.proved_bound)
     if len(ch.outside):
         out.outside.append(ch.outside)
-    lo, hi, keep = ch.lo[ch.keep], ch.hi[ch.keep], ch.keep
-    d = np.repeat(depth[ch.index], keep.shape[1]).reshape(keep.shape)[keep] + 1
+    lo, hi = ch.lo[ch.keep], ch.hi[ch.keep]
+    d = np.broadcast_to(depth[ch.index][:, None], ch.keep.shape)[ch.keep] + 1
     width = np.where(region.free, region.hi - region.lo, 1.0)
     rel = np.max(np.where(region.free, (hi - lo) / width, -1.0), axis=1) if len(lo) else np.zeros(0)
     thin = rel < MIN_REL_WIDTH
     if thin.any():
         out.undecided.append(np.stack([lo[thin], hi[thin]], axis=1))
-    return lo[~thin].reshape(-1, n), hi[~thin].reshape(-1, n), d[~thin]
+    return lo[~thin], hi[~thin], d[~thin]
 
 
 def _record(out: Search, a, b, dec: Decision) -> None:

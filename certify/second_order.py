@@ -108,12 +108,13 @@ CHUNK_ELEMENTS = 2_000_000  # boxes per chunk x n^3 x widest layer: the third de
 
 
 def decide_second_order(barrier, lo: np.ndarray, hi: np.ndarray, margin: float, level: float, fourth: bool = False):
-    """Return (proved, outside, bound, axis) for boxes (K, n) by the quadratic models (see the module docstring).
+    """Return (proved, outside, bound, axis, children) for boxes (K, n) by the quadratic models (module docstring).
 
     ``bound`` is the smallest proved lower bound of c over the box's proved sub-boxes (NaN where not proved);
     ``axis`` the side to split an undecided box along: the one whose Hessian spread adds most to the models'
     error, sum_j width(M)_ij r_i r_j over c_v and h_theta (on the committed pendulum 3 336 boxes against 4 334
-    with the linear bounds' gap rule; -1 where decided).
+    with the linear bounds' gap rule; -1 where decided); ``children`` the undecided boxes' halves along that
+    side, shrunk to their undecided sub-boxes, and their decided pieces (``_children``).
     ``fourth`` also bounds the Hessians over each box by their mean-value forms (fourth derivatives; up to
     MAX_FOURTH_ORDER_DIM states): on the committed models 5-11 % fewer boxes for about 2.5-3 times the time.
     Boxes go in chunks, so the derivative tensors (K x n^3 or n^4 per neuron) stay bounded in memory.
@@ -230,7 +231,7 @@ def _children(E: np.ndarray, cells: np.ndarray, decided: np.ndarray, outside: np
     stop = np.full((J, 2, n), m, dtype=int)
     start[np.arange(J), 1, axis[rows]] = m // 2
     stop[np.arange(J), 0, axis[rows]] = m // 2
-    lo_idx, hi_idx = start.copy(), stop.copy()
+    lo_idx, hi_idx = np.empty_like(start), np.empty_like(stop)  # each half's hull, set below
     keep = np.zeros((J, 2), dtype=bool)
     for h in (0, 1):
         mine = und & (upper == bool(h))
