@@ -54,6 +54,8 @@ class TrainConfig:
     collapse_steps: int = 50  # C holding under collapse_fraction of S's samples this many steps running is a collapse ...
     collapse_fraction: float = 0.05  # ... (before: only an exactly empty C counted) ...
     collapse_restarts: int = 2  # ... and restarts training from a fresh network, at most this often,
+    dip_fraction: float = 0.15  # C at most this share of S for collapse_steps steps, not collapsing: a dip. Training
+    # then runs to its end, trains a second candidate (a restart, below) and keeps the one with the larger C
     restart_lr_factor: float = 0.3  # with the learning rate times this
     restart_feas_factor: float = 0.1  # and, from the second restart on, the feasibility weight (lambda_feas) times this
     shrink_factor: float = 0.75  # a fine-tune that ends with C below this times its start counts as shrinking ...
@@ -95,8 +97,8 @@ class TrainConfig:
             raise ValueError("init_scale must be > 0")
         if self.collapse_steps < 1 or self.collapse_restarts < 0 or not 0 < self.restart_lr_factor <= 1:
             raise ValueError("collapse_steps >= 1, collapse_restarts >= 0 and 0 < restart_lr_factor <= 1 are required")
-        if not (0 <= self.collapse_fraction < 1 and 0 < self.restart_feas_factor <= 1):
-            raise ValueError("0 <= collapse_fraction < 1 and 0 < restart_feas_factor <= 1 are required")
+        if not (0 <= self.collapse_fraction <= self.dip_fraction < 1 and 0 < self.restart_feas_factor <= 1):
+            raise ValueError("0 <= collapse_fraction <= dip_fraction < 1 and 0 < restart_feas_factor <= 1 are required")
         if not (0 < self.shrink_factor <= 1 and self.shrink_volume_boost >= 1):
             raise ValueError("0 < shrink_factor <= 1 and shrink_volume_boost >= 1 are required")
         if not (self.input_homotopy >= 1 and 0 < self.homotopy_fraction <= 1):

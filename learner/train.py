@@ -285,31 +285,41 @@ class Trainer:
     def run(self, progress: Callable[[int, int, dict], None] | None = None) -> NeuralBarrier:
         """Train through the phases; after a collapse of C, restart from a fresh network at a lower learning rate.
 
-        A collapse (no sample of S inside C for ``collapse_steps`` steps) does not heal: the
-        feasibility loss is zero on an empty C and the volume loss's gradient there is only
-        its small leak.  Measured on pendulum_lqr (whose S is mostly outside the kernel): at
-        lr = 1e-2 the linear-combination start emptied C within 200 steps; at 3e-3 it trains.
+        A collapse (C holding at most ``collapse_fraction`` of S's samples for ``collapse_steps`` steps) does not
+        heal: the feasibility loss is zero on an empty C and the volume loss's gradient there is only its small
+        leak.  Measured on pendulum_lqr (whose S is mostly outside the kernel): at lr = 1e-2 the linear-combination
+        start emptied C within 200 steps; at 3e-3 it trains.
+
+        A dip (C at most ``dip_fraction`` of S's samples that long, without collapsing) may heal, but slowly: the
+        part of the kernel C lost early regrows through the volume loss's leak alone (pendulum_lqr seed 2 ended at
+        61 % of its kernel).  Training then runs to its end, trains a second candidate as a restart would, and keeps
+        the candidate with the larger C (unless it violates more), so a small kernel costs time, never the result.
         """
         cfg = self.config
         while True:
             fraction = self._run_phases(progress)
             if fraction is None:
                 break
-            step, old_lr, old_feas = self.step_count, self.lr, self.lambda_feas
-            self.lr *= cfg.restart_lr_factor
-            if self.history.restarts:
-                # A ladder: the first restart lowers the learning rate only (what pendulum_lqr needs: with
-                # lambda_feas lowered too its loop did not certify in 6 rounds); a second collapse lowers the
-                # feasibility weight too (the Dubins car: a lower lr alone keeps C small, see docs/training.md).
-                self.lambda_feas *= cfg.restart_feas_factor
-            self.history.restarts.append([step, self.lr])
-            feas = f" and lambda_feas {old_feas:.3g} -> {self.lambda_feas:.3g}" if self.lambda_feas != old_feas else ""
-            remedy = (f"restart {len(self.history.restarts)} of {cfg.collapse_restarts} from the seed's fresh network with "
-                      f"lr {old_lr:.3g} -> {self.lr:.3g}{feas}")
-            self.record_event(step, "collapse", fraction, remedy,
-                                 f"C held {100 * fraction:.1f} % of S's samples for {cfg.collapse_steps} steps "
-                                 f"(below {100 * cfg.collapse_fraction:g} %): {remedy}")
-            self._reset_network()
+            self._restart("collapse", fraction,
+                          f"C held {100 * fraction:.1f} % of S's samples for {cfg.collapse_steps} steps "
+                          f"(below {100 * cfg.collapse_fraction:g} %)")
+        if self._dip is not None and len(self.history.restarts) < cfg.collapse_restarts:
+            first, first_quality = self._snapshot(), self.quality()
+            self._restart("dip", self._dip, f"C held at most {100 * cfg.dip_fraction:g} % of S's samples for "
+                          f"{cfg.collapse_steps} steps (mean {100 * self._dip:.1f} %) and may not have regrown",
+                          keep="; the candidate with the larger C is kept")
+            collapsed = self._run_phases(progress) is not None
+            second_quality = None if collapsed else self.quality()
+            better = second_quality is not None and second_quality[0] > first_quality[0] and \
+                second_quality[1] <= max(first_quality[1], 2 * cfg.violation_tolerance)
+            if not better:
+                self._restore(first)
+            kept = "the restart's" if better else "the first"
+            second = "collapsed" if collapsed else \
+                f"{100 * second_quality[0]:.1f} % of S, {100 * second_quality[1]:.2f} % of C violating"
+            self.record_event(self.step_count, "choice", float(first_quality[0]), f"kept {kept} network",
+                              f"kept {kept} network: the first candidate's C held {100 * first_quality[0]:.1f} % of S "
+                              f"({100 * first_quality[1]:.2f} % of C violating), the restart's {second}")
         final = float(np.mean(self._recent)) if self._recent else 1.0
         if final <= cfg.collapse_fraction:
             self.record_event(
@@ -320,16 +330,61 @@ class Trainer:
             )
         return self.barrier
 
+    def _restart(self, kind: str, fraction: float, what: str, keep: str = "") -> None:
+        """Record a restart (the ladder: lr x restart_lr_factor, from the second on lambda_feas too) and reset."""
+        cfg = self.config
+        step, old_lr, old_feas = self.step_count, self.lr, self.lambda_feas
+        self.lr *= cfg.restart_lr_factor
+        if self.history.restarts:
+            # A ladder: the first restart lowers the learning rate only (what pendulum_lqr needs: with
+            # lambda_feas lowered too its loop did not certify in 6 rounds); a second one lowers the
+            # feasibility weight too (the Dubins car: a lower lr alone keeps C small, see docs/training.md).
+            self.lambda_feas *= cfg.restart_feas_factor
+        self.history.restarts.append([step, self.lr])
+        feas = f" and lambda_feas {old_feas:.3g} -> {self.lambda_feas:.3g}" if self.lambda_feas != old_feas else ""
+        remedy = (f"restart {len(self.history.restarts)} of {cfg.collapse_restarts} from a fresh network with "
+                  f"lr {old_lr:.3g} -> {self.lr:.3g}{feas}{keep}")
+        self.record_event(step, kind, fraction, remedy, f"{what}: {remedy}")
+        self._reset_network()
+
+    _STATE = ("barrier", "params", "optimizer", "eps_ub", "eps_first", "eps_lb", "_violations", "step_count", "rng",
+              "generator", "history", "_recent", "lr", "lambda_feas")
+
+    def _snapshot(self) -> dict:
+        """What a training run changes (references: a reset replaces these objects, it never mutates them)."""
+        return {name: getattr(self, name) for name in self._STATE}
+
+    def _restore(self, state: dict) -> None:
+        restarts, collapses = self.history.restarts, self.history.collapses
+        for name, value in state.items():
+            setattr(self, name, value)
+        self.history.restarts, self.history.collapses = restarts, collapses  # the record of every attempt stays
+
+    def quality(self, count: int = 20_000) -> tuple[float, float]:
+        """(C's share of S, the share of C with c < 0) on the pool's first ``count`` samples, uniform in S."""
+        x, v = self.pool.take(torch.arange(min(count, len(self.pool))))
+        inside = torch.zeros(len(x), dtype=torch.bool)
+        violating = torch.zeros(len(x), dtype=torch.bool)
+        for chunk in torch.split(torch.arange(len(x)), 4096):
+            c, h_theta = self.barrier.condition_torch(x[chunk], {k: val[chunk] for k, val in v.items()})
+            inside[chunk] = (h_theta >= 0).detach()
+            violating[chunk] = ((c < 0) & (h_theta >= 0)).detach()
+        n_in = int(inside.sum())
+        return n_in / max(len(x), 1), int(violating.sum()) / max(n_in, 1)
+
     def _run_phases(self, progress) -> float | None:
         """Run every phase; return C's fraction of S (early) when C collapsed and a restart is left, else None.
 
         A collapse is ``collapse_steps`` consecutive steps with C holding at most ``collapse_fraction`` of S's
-        samples (an exactly empty C is the special case the first version of this check knew).
+        samples (an exactly empty C is the special case the first version of this check knew); as many steps
+        at most ``dip_fraction`` are a dip (``self._dip``: their mean), which ``run`` answers after the phases.
         """
         cfg = self.config
         total = sum(n for _, n in self.phases())
         done = 0
         low: deque = deque(maxlen=cfg.collapse_steps)
+        dip: deque = deque(maxlen=cfg.collapse_steps)
+        self._dip = None
         self._recent: deque = deque(maxlen=20)  # C's fraction of S over the last steps, for the end-of-run check
         can_restart = len(self.history.restarts) < cfg.collapse_restarts
         for phase, count in self.phases():
@@ -339,13 +394,16 @@ class Trainer:
                 done += 1
                 if progress is not None:
                     progress(done, total, {"phase": phase, **info})
-                self._recent.append(info["volume_fraction"])
-                if info["volume_fraction"] <= cfg.collapse_fraction:
-                    low.append(info["volume_fraction"])
-                else:
-                    low.clear()
-                if can_restart and len(low) >= cfg.collapse_steps and phase != "feasibility":
+                fraction = info["volume_fraction"]
+                self._recent.append(fraction)
+                low.append(fraction) if fraction <= cfg.collapse_fraction else low.clear()
+                dip.append(fraction) if fraction <= cfg.dip_fraction else dip.clear()
+                if phase == "feasibility":
+                    continue
+                if can_restart and len(low) >= cfg.collapse_steps:
                     return float(np.mean(low))
+                if self._dip is None and len(dip) >= cfg.collapse_steps:
+                    self._dip = float(np.mean(dip))
         return None
 
     def record_event(self, step: int, kind: str, fraction: float, remedy: str, message: str) -> None:
@@ -394,8 +452,14 @@ class Trainer:
                                  "(--iterations), a lower --lambda-feas, or a larger --hard-exit-weight")
 
     def _reset_network(self) -> None:
-        """A fresh network, optimizer and generators from the seed (the pool and the hard set stay)."""
+        """A fresh network, optimizer and generators from the seed (the pool and the hard set stay).
+
+        The k-th restart's network is drawn from torch's generator seeded with ``seed + 1000 k``: the seed's own
+        network collapsed once and, at a lower learning rate, often collapses again (pendulum_lqr seeds 1 and 3
+        did at steps 58 and 72; from a new draw both trained at 90.8 and 91.9 % of the kernel, see docs/training.md).
+        """
         self.rng, self.generator = seed_everything(self.config.seed)
+        torch.manual_seed(self.config.seed + 1000 * len(self.history.restarts))
         self._start_network(make_barrier(self.system, self.config))
         self.history = History(restarts=self.history.restarts, collapses=self.history.collapses)  # curves of the run that counts
 

@@ -231,7 +231,7 @@ def test_volume_loss_in_network_units_charges_the_network_and_caps_at_sqrt_h():
 
 
 def test_collapse_of_c_restarts_from_a_fresh_network_at_a_lower_lr(monkeypatch):
-    """An emptied C restarts training (fresh network from the seed, lr x 0.3), at most collapse_restarts times."""
+    """An emptied C restarts training (a fresh network, lr x 0.3), at most collapse_restarts times."""
     import learner.train as train_module
 
     starts = []
@@ -258,9 +258,81 @@ def test_collapse_of_c_restarts_from_a_fresh_network_at_a_lower_lr(monkeypatch):
     assert trainer.config.lr == lr0  # the configuration is what was configured
     assert trainer.step_count == SMALL["iterations"]  # the last attempt ran to the end: no restart was left
     assert len(trainer.history.iteration) and trainer.history.iteration[0] == 1  # curves of the last attempt only
-    # Every attempt starts from the seed's fresh network, the same weights each time.
+    # Each attempt starts from a new draw (the k-th from seed + 1000 k), so a collapse is not replayed ...
     assert len(starts) == 3
-    assert all(torch.equal(st[k], starts[0][k]) for st in starts[1:] for k in starts[0])
+    assert not any(torch.equal(starts[i]["layers.0.weight"], starts[j]["layers.0.weight"])
+                   for i in range(3) for j in range(i))
+    # ... and the draws are the seed's: a second run starts its attempts from the same three networks.
+    again = Trainer(system, TrainConfig(**{**SMALL, "collapse_steps": 3, "collapse_restarts": 2}))
+    real_again = again.step
+    again.step = lambda phase: {**real_again(phase), "volume_fraction": 0.0}
+    again.run()
+    assert len(starts) == 6
+    assert all(torch.equal(starts[i][k], starts[i + 3][k]) for i in range(3) for k in starts[i])
+
+
+def _dipping_trainer(first_quality, second_quality, dip=0.1, **overrides):
+    """A trainer whose first attempt reports C at ``dip`` of S for every step, with stubbed end qualities."""
+    system = get_system("double_integrator")
+    trainer = Trainer(system, TrainConfig(**{**SMALL, "collapse_steps": 3, **overrides}))
+    real_step = trainer.step
+    attempt = {"n": 0}
+    trainer.step = lambda phase: {**real_step(phase), **({"volume_fraction": dip} if attempt["n"] == 0 else {})}
+    qualities = iter([first_quality, second_quality])
+
+    def quality(count=20_000):
+        attempt["n"] += 1
+        return next(qualities)
+
+    trainer.quality = quality
+    return trainer
+
+
+def test_a_dip_trains_a_second_candidate_and_keeps_the_larger_c():
+    """C low but not empty (a dip) does not abort: training ends, a restart trains, the larger C is kept."""
+    trainer = _dipping_trainer((0.40, 0.0), (0.55, 0.0005))
+    first = trainer.barrier
+    trainer.run()
+    kinds = [e["kind"] for e in trainer.history.collapses]
+    assert kinds == ["dip", "choice"]
+    assert trainer.history.restarts == [[SMALL["iterations"], pytest.approx(TrainConfig().lr * 0.3)]]
+    assert trainer.barrier is not first and trainer.lr == pytest.approx(TrainConfig().lr * 0.3)
+    assert "the restart's" in trainer.history.collapses[-1]["message"]
+    assert trainer.step_count == SMALL["iterations"]
+
+
+@pytest.mark.parametrize("second", [(0.30, 0.0), (0.55, 0.05)])
+def test_a_dip_keeps_the_first_candidate_unless_the_second_is_larger_and_no_worse(second):
+    trainer = _dipping_trainer((0.40, 0.0), second)
+    first, first_optimizer = trainer.barrier, trainer.optimizer
+    trainer.run()
+    # Everything the first run left is back: its network, optimizer, lr, curves; the record keeps both attempts.
+    assert trainer.barrier is first and trainer.optimizer is first_optimizer
+    assert trainer.lr == TrainConfig().lr and trainer.step_count == SMALL["iterations"]
+    assert [e["kind"] for e in trainer.history.collapses] == ["dip", "choice"]
+    assert len(trainer.history.restarts) == 1 and "the first" in trainer.history.collapses[-1]["message"]
+    assert trainer.history.iteration[0] == 1
+
+
+def test_no_dip_candidate_without_a_restart_left_or_above_the_dip_fraction():
+    trainer = _dipping_trainer((0.40, 0.0), (0.55, 0.0), collapse_restarts=0)
+    trainer.run()
+    assert trainer.history.restarts == [] and trainer.history.collapses == []
+    trainer = _dipping_trainer((0.40, 0.0), (0.55, 0.0), dip=0.2)  # above the default dip_fraction 0.15
+    trainer.run()
+    assert trainer.history.restarts == [] and trainer.history.collapses == []
+
+
+def test_quality_counts_c_and_its_violations_on_the_pool():
+    system = get_system("double_integrator")
+    trainer = Trainer(system, TrainConfig(**SMALL))
+    share, violating = trainer.quality(2000)
+    x, v = trainer.pool.take(torch.arange(2000))
+    c, h_theta = trainer.barrier.condition_torch(x, v)
+    inside = (h_theta >= 0).detach()
+    assert share == pytest.approx(float(inside.double().mean()))
+    assert violating == pytest.approx(float(((c < 0) & inside).sum()) / max(int(inside.sum()), 1))
+    assert 0.5 < share <= 1.0  # a fresh network: C is most of S
 
 
 def test_no_restart_when_c_never_empties():
