@@ -25,6 +25,7 @@ import torch
 from pcbf_verify.barrier import Barrier
 from pcbf_verify.graph import NumpyBackend, Program
 from pcbf_verify.ops import get_activation
+from pcbf_verify.systems.base import casadi_name
 
 EVALUATOR_CHUNK = 8192  # points per chunk: 8192-16384 measured fastest (a layer's (32, N) still in cache)
 
@@ -122,7 +123,7 @@ class FastEvaluator:
     def h_program(self) -> Program:
         """The system's h alone: the same SX nodes as in system.function, so bitwise the same values."""
         system = self.system
-        return Program(ca.Function(f"{system.name}_h", [system.x], [ca.densify(system.h)]))
+        return Program(ca.Function(casadi_name(system.name, "h"), [system.x], [ca.densify(system.h)]))
 
     def _system_values(self, x: np.ndarray) -> dict[str, np.ndarray]:
         """system.evaluate(x) with scalar constants: f (N, n), g (N, n, m), h (N,), grad_h (N, n), the same values."""

@@ -7,6 +7,7 @@ periodicity proof (``periodic.py``); they are imported here so ``systems.base`` 
 from __future__ import annotations
 
 import hashlib
+import re
 from dataclasses import dataclass, field
 from functools import cached_property
 from typing import Callable
@@ -20,6 +21,18 @@ from pcbf_verify.systems.polytope import InputPolytope
 from pcbf_verify.systems.sets import box_constraints, soft_max, soft_min
 
 __all__ = ["ControlAffineSystem", "InputPolytope", "box_constraints", "soft_max", "soft_min"]
+
+
+def casadi_name(name: str, suffix: str) -> str:
+    """A CasADi function name made from a system's name: any run of characters CasADi refuses becomes one "_".
+
+    CasADi takes a letter followed by letters, digits and single underscores; a user's system may be called
+    "my-car 2" (measured: "Function name is not valid").  Names that are valid already stay as they are.
+    """
+    base = re.sub(r"[^A-Za-z0-9]+", "_", str(name)).strip("_")
+    if not base or not base[0].isalpha():
+        base = f"system_{base}".rstrip("_")
+    return f"{base}_{suffix}"
 
 
 @dataclass(frozen=True)
@@ -128,7 +141,7 @@ class ControlAffineSystem:
     def function(self) -> ca.Function:
         """CasADi function x -> (f, g, h, grad h), all dense."""
         return ca.Function(
-            f"{self.name}_fgh",
+            casadi_name(self.name, "fgh"),
             [self.x],
             [ca.densify(self.f), ca.densify(self.g), ca.densify(self.h), self.grad_h],
             ["x"],

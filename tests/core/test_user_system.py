@@ -173,3 +173,25 @@ def test_bad_parameters_of_user_system():
         get_system(REF, {"u_max": -1.0})
     with pytest.raises(InputError, match="bad parameters.*mass"):
         get_system(REF, {"mass": 1.0})
+
+
+@pytest.mark.parametrize("name", ["my-car 2", "2nd car", "Wagen (ÄÖ)", "__x__y", "---"])
+def test_any_system_name_builds_its_casadi_functions(name):
+    """A user's system may be called anything printable; CasADi's function names are made from it, not the name."""
+    import casadi as ca
+
+    from certify.grid import FastEvaluator
+    from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope, casadi_name
+
+    x = ca.SX.sym("x", 2)
+    system = ControlAffineSystem(name=name, x=x, f=ca.vertcat(x[1], 0), g=ca.vertcat(0, 1), h=1 - x[0] ** 2,
+                                 state_lo=(-2, -3), state_hi=(2, 3), inputs=InputPolytope.box([-1], [1]),
+                                 state_names=("p", "v"), input_names=("u",))
+    reference = ControlAffineSystem(name="plain", x=x, f=system.f, g=system.g, h=system.h, state_lo=system.state_lo,
+                                    state_hi=system.state_hi, inputs=system.inputs, state_names=("p", "v"),
+                                    input_names=("u",))
+    assert system.fingerprint == reference.fingerprint  # the name is not part of the algorithm
+    np.testing.assert_allclose(system.evaluate(np.array([[0.5, 1.0]]))["h"], [0.75])
+    ev = FastEvaluator(NeuralBarrier(system, hidden=(4,))).evaluate(np.array([[0.1, 0.2]]), keep=("h_theta",))
+    assert np.isfinite(ev["c"]).all()
+    assert casadi_name("double_integrator", "fgh") == "double_integrator_fgh"  # valid names stay as they are
