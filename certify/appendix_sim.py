@@ -296,8 +296,9 @@ def events_block(doc: Doc, cert: dict) -> None:
     if not events:
         return
     doc.subsection("Training events")
-    doc.para(T(f"Training recorded {len(events)} event(s) where C collapsed or shrank, with the remedy it applied "
-               "(the messages pcbf-train printed are in certificate.json, model.training.events):"))
+    doc.para(T(f"Training recorded {len(events)} event(s) where C collapsed, dipped or shrank, with the remedy it "
+               "applied (a choice names which of two candidates it kept; the messages pcbf-train printed are in "
+               "certificate.json, model.training.events):"))
     body = [[[N(e["step"])], [T(e["kind"])], [N(None if e["volume_fraction"] is None else 100 * e["volume_fraction"])],
              [T(e["remedy"] or "n/a")]] for e in events]
     doc.table(["step", "kind", "C / S %", "remedy"], body, "rlrl", size="footnotesize")
