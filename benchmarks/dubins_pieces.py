@@ -78,16 +78,15 @@ def main() -> None:
     p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
     info = machine()
-    kernels, rows = {}, []
+    truths, rows = {}, []
     for name, system in pieces().items():
         start = time.perf_counter()
         gt = hj_ground_truth(system, resolution=(args.resolution,) * 3, progress=False)
-        kernels[name] = gt.values >= 0
-        if name == "full":
-            full_gt = gt
-        rows.append({"piece": name, "nodes_in_kernel": int(kernels[name].sum()), "converged": gt.info.get("converged"),
+        truths[name] = gt
+        rows.append({"piece": name, "nodes_in_kernel": int((gt.values >= 0).sum()), "converged": gt.info.get("converged"),
                      "seconds": round(time.perf_counter() - start, 1)})
-    ceiling = wall_ceiling(full_gt, pieces()["full"])
+    ceiling = wall_ceiling(truths["full"], pieces()["full"])
+    kernels = {name: gt.values >= 0 for name, gt in truths.items()}
     K, union = kernels["full"], kernels["left"] | kernels["right"]
     share = float((union & K).sum() / K.sum())
     outside = int((union & ~K).sum())
