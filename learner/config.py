@@ -125,7 +125,7 @@ class History:
     volume_fraction: list = field(default_factory=list)  # fraction of samples of S inside C
     violation_fraction: list = field(default_factory=list)  # fraction of samples of C with c < margin
     seconds: list = field(default_factory=list)
-    restarts: list = field(default_factory=list)  # (step, new lr) of each restart after a collapse of C
+    restarts: list = field(default_factory=list)  # (step, new lr) of each restart after a collapse or a dip of C
     # Every collapse or shrinking of C that training noticed: step, kind, C's fraction of S, remedy and message.
     collapses: list = field(default_factory=list)
 
