@@ -303,7 +303,7 @@ class Trainer:
             self._restart("collapse", fraction,
                           f"C held {100 * fraction:.1f} % of S's samples for {cfg.collapse_steps} steps "
                           f"(below {100 * cfg.collapse_fraction:g} %)")
-        if self._dip is not None and len(self.history.restarts) < cfg.collapse_restarts:
+        if self._dip is not None and self._restart_left():
             first, first_quality = self._snapshot(), self.quality()
             self._restart("dip", self._dip, f"C held at most {100 * cfg.dip_fraction:g} % of S's samples for "
                           f"{cfg.collapse_steps} steps (mean {100 * self._dip:.1f} %) and may not have regrown",
@@ -329,6 +329,9 @@ class Trainer:
                 "or --lambda-feas, a larger --init-iterations, or check that h and X are scaled alike along every state",
             )
         return self.barrier
+
+    def _restart_left(self) -> bool:
+        return len(self.history.restarts) < self.config.collapse_restarts
 
     def _restart(self, kind: str, fraction: float, what: str, keep: str = "") -> None:
         """Record a restart (the ladder: lr x restart_lr_factor, from the second on lambda_feas too) and reset."""
@@ -362,15 +365,14 @@ class Trainer:
 
     def quality(self, count: int = 20_000) -> tuple[float, float]:
         """(C's share of S, the share of C with c < 0) on the pool's first ``count`` samples, uniform in S."""
-        x, v = self.pool.take(torch.arange(min(count, len(self.pool))))
-        inside = torch.zeros(len(x), dtype=torch.bool)
-        violating = torch.zeros(len(x), dtype=torch.bool)
-        for chunk in torch.split(torch.arange(len(x)), 4096):
-            c, h_theta = self.barrier.condition_torch(x[chunk], {k: val[chunk] for k, val in v.items()})
-            inside[chunk] = (h_theta >= 0).detach()
-            violating[chunk] = ((c < 0) & (h_theta >= 0)).detach()
-        n_in = int(inside.sum())
-        return n_in / max(len(x), 1), int(violating.sum()) / max(n_in, 1)
+        total = min(count, len(self.pool))
+        n_in = n_violating = 0
+        for chunk in torch.split(torch.arange(total), 4096):
+            c, h_theta = self.barrier.condition_torch(*self.pool.take(chunk))
+            inside = h_theta >= 0
+            n_in += int(inside.sum())
+            n_violating += int((inside & (c < 0)).sum())
+        return n_in / max(total, 1), n_violating / max(n_in, 1)
 
     def _run_phases(self, progress) -> float | None:
         """Run every phase; return C's fraction of S (early) when C collapsed and a restart is left, else None.
@@ -386,7 +388,7 @@ class Trainer:
         dip: deque = deque(maxlen=cfg.collapse_steps)
         self._dip = None
         self._recent: deque = deque(maxlen=20)  # C's fraction of S over the last steps, for the end-of-run check
-        can_restart = len(self.history.restarts) < cfg.collapse_restarts
+        can_restart = self._restart_left()
         for phase, count in self.phases():
             for _ in range(count):
                 self.set_lr(done / max(total - 1, 1))
@@ -396,8 +398,11 @@ class Trainer:
                     progress(done, total, {"phase": phase, **info})
                 fraction = info["volume_fraction"]
                 self._recent.append(fraction)
-                low.append(fraction) if fraction <= cfg.collapse_fraction else low.clear()
-                dip.append(fraction) if fraction <= cfg.dip_fraction else dip.clear()
+                for window, limit in ((low, cfg.collapse_fraction), (dip, cfg.dip_fraction)):
+                    if fraction <= limit:
+                        window.append(fraction)  # consecutive steps at most the limit
+                    else:
+                        window.clear()
                 if phase == "feasibility":
                     continue
                 if can_restart and len(low) >= cfg.collapse_steps:
