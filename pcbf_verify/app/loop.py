@@ -49,6 +49,10 @@ class LoopConfig:
     proof_max_seconds: float = 300.0
     proof_max_boxes: int = 100_000
     finetune_iterations: int = 300
+    # A fine-tune that shrinks C stops once it has fixed this round's counterexamples (checked every this many steps,
+    # from finetune_min_iterations on; 0: always finetune_iterations steps), see _fine_tune
+    finetune_check_every: int = 25
+    finetune_min_iterations: int = 50
     neighbours: int = 16
     neighbour_radius: float = 0.01  # as a fraction of the width of X per state
     # The training margin grows by margin_growth after each of the first slow_margin_rounds rounds that are not
@@ -74,6 +78,10 @@ class LoopConfig:
         if isinstance(self.slow_margin_rounds, bool) or not isinstance(self.slow_margin_rounds, int) \
                 or self.slow_margin_rounds < 0:
             raise ValueError("slow_margin_rounds must be an integer >= 0")
+        for name in ("finetune_check_every", "finetune_min_iterations"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, int) or value < 0:
+                raise ValueError(f"{name} must be an integer >= 0")
         if isinstance(self.grow_passes, bool) or not isinstance(self.grow_passes, int) or self.grow_passes < 0:
             raise ValueError("grow_passes must be an integer >= 0")
         self.grow_scales = tuple(float(v) for v in self.grow_scales)
@@ -98,6 +106,7 @@ class RoundRecord:
     counterexample_points: list = field(default_factory=list)  # up to 50, for the report and the tests
     kind: str = "round"  # "round": the network as trained; "scale s": its output layer times s (see _grow_by_scaling)
     proof_seconds: float | None = None  # the proof's own time (None: it did not run)
+    finetune_steps: int = 0  # the steps of the fine-tune after this round (0: none; fewer than configured: stopped early)
 
 
 @dataclass
@@ -308,8 +317,9 @@ def _round(run: _LoopRun, index: int) -> bool:
         trainer.margin *= loop.margin_growth if failed < loop.slow_margin_rounds else loop.late_margin_growth
         points = np.concatenate([h for h in hard if h.size]) if any(h.size for h in hard) else np.zeros((0, system.n))
         rng = np.random.default_rng([run.config.seed, index])  # per round, so a resumed run draws the same clouds
-        trainer.add_hard_points(neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng))
-        _train_steps(trainer, "feasibility", loop.finetune_iterations, run.verbose, f"round {index} fine-tune")
+        cloud = neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng)
+        trainer.add_hard_points(cloud)
+        record.finetune_steps = _fine_tune(trainer, loop, cloud, run.verbose, f"round {index} fine-tune")
     record.seconds = time.perf_counter() - t0
     run.records.append(record)
     _say_round(run.verbose, record)
@@ -382,10 +392,11 @@ def _say_round(verbose: bool, record: RoundRecord) -> None:
     cov = f" coverage {100 * record.coverage:.1f}%" if record.coverage is not None else ""
     mm = f"{record.min_margin:.4f}" if record.min_margin is not None else "n/a"
     what = "" if record.kind == "round" else f" ({record.kind})"
+    tuned = f", fine-tune {record.finetune_steps} steps" if record.finetune_steps else ""
     _say(
         verbose,
         f"  round {record.round}{what}: area {record.area_C:.3f}{cov}, min c {mm}, counterexamples {record.counterexamples}, "
-        f"proof {record.proof}, edge {record.edge} ({record.seconds:.1f} s)",
+        f"proof {record.proof}, edge {record.edge}{tuned} ({record.seconds:.1f} s)",
     )
 
 
@@ -498,6 +509,40 @@ def _restore(model, state: dict, system: ControlAffineSystem, config: TrainConfi
         copy.deepcopy(trainer.barrier.mlp).load_state_dict(best["state_dict"])
     trainer.margin = float(state.get("train_margin", config.margin))
     return trainer, records, best, float(saved.get("seconds", 0.0))
+
+
+def _fine_tune(trainer: Trainer, loop: LoopConfig, cloud: np.ndarray, verbose: bool, desc: str) -> int:
+    """The feasibility-first fine-tune after a refuted round; return the steps it took.
+
+    Every ``loop.finetune_check_every`` steps (after ``finetune_min_iterations``) it stops early when it has done
+    its work and goes on only at a cost: this round's counterexamples and their clouds satisfy the training margin
+    (or have left C), no sample of the last ``finetune_check_every`` steps violated it, and C holds less of S than
+    before the fine-tune (on the pool's fixed samples, ``Trainer.quality``).  A fine-tune that grows C runs its
+    ``finetune_iterations`` steps.  Measured (docs/training.md): pendulum_lqr's fine-tunes each gave back 0.5-1.5
+    points of the kernel after the counterexamples were fixed, and the double integrator's grow C.
+    """
+    every, total = loop.finetune_check_every, loop.finetune_iterations
+    if every <= 0 or len(cloud) == 0:
+        _train_steps(trainer, "feasibility", total, verbose, desc)
+        return total
+    values = {k: torch.as_tensor(v) for k, v in trainer.system.evaluate(cloud).items()}
+    points = torch.as_tensor(cloud, dtype=torch.float64)
+    before = trainer.quality()[0]
+    bar, callback = make_progress(total, verbose, desc)
+    clean = 0  # steps running whose samples showed no violation
+    try:
+        for i in range(total):
+            info = trainer.step("feasibility")
+            callback(i + 1, total, {"phase": "feasibility", **info})
+            clean = clean + 1 if info["violation_fraction"] == 0 else 0
+            if i + 1 < loop.finetune_min_iterations or (i + 1) % every or clean < every:
+                continue
+            c, h_theta = (t.detach() for t in trainer.barrier.condition_torch(points, values))
+            if bool(torch.all((c >= trainer.margin) | (h_theta < 0))) and trainer.quality()[0] < before:
+                return i + 1
+    finally:
+        bar.close()
+    return total
 
 
 def _train_steps(trainer: Trainer, phase: str, count: int, verbose: bool, desc: str) -> None:
