@@ -59,6 +59,7 @@ def loop_round_summary(row: Any) -> dict | None:
         "proof": _loop_text(row.get("proof")), "edge": _loop_text(row.get("edge")),
         "undecided_boxes": _loop_int(row.get("undecided_boxes")), "certified": certified,
         "train_margin": _loop_float(row.get("train_margin")),
+        "finetune_steps": _loop_int(row.get("finetune_steps")),
     }
 
 

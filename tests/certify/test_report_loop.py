@@ -178,8 +178,10 @@ def hostile_rows() -> tuple[list, list[int]]:
         {k: v for k, v in GOOD.items() if k != "area_C"},
         # kept, with the damaged optional fields as n/a:
         {**GOOD, "round": 1, "coverage": "high", "min_margin": float("nan"), "leak": torch.tensor(1.0),
-         "seconds": float("-inf"), "proof": 3, "undecided_boxes": -2, "train_margin": [1], "kind": "x" * 500},
-        {**GOOD, "round": 2.0, "certified": True, "proof": "passed", "edge": "passed", "counterexamples": 0},  # kept
+         "seconds": float("-inf"), "proof": 3, "undecided_boxes": -2, "train_margin": [1], "kind": "x" * 500,
+         "finetune_steps": -3},
+        {**GOOD, "round": 2.0, "certified": True, "proof": "passed", "edge": "passed", "counterexamples": 0,
+         "finetune_steps": 75},  # kept
     ]
     return rows, [0, 16, 17]
 
@@ -190,7 +192,8 @@ def test_malformed_rows_are_skipped_and_nothing_crashes(tmp_path):
     assert [r["round"] for r in summary["rounds"]] == [0, 1, 2] and summary["skipped_rows"] == len(rows) - len(kept)
     damaged = summary["rounds"][1]
     assert all(damaged[k] is None for k in ("coverage", "min_margin", "leak", "seconds", "proof", "undecided_boxes",
-                                            "train_margin"))
+                                            "train_margin", "finetune_steps"))
+    assert summary["rounds"][0]["finetune_steps"] is None and summary["rounds"][2]["finetune_steps"] == 75
     assert len(damaged["kind"]) <= 40 and summary["margin"] is None and summary["best_round"] == 2
     cert = with_loop({"rounds": rows, "best": {"round": 2, "area_C": 50.0}})
     folder = write_report(cert, tmp_path / "report")
