@@ -319,7 +319,7 @@ def _round(run: _LoopRun, index: int) -> bool:
         rng = np.random.default_rng([run.config.seed, index])  # per round, so a resumed run draws the same clouds
         cloud = neighbourhood(points[:400], system, loop.neighbours, loop.neighbour_radius, rng)
         trainer.add_hard_points(cloud)
-        record.finetune_steps = _fine_tune(trainer, loop, cloud, run.verbose, f"round {index} fine-tune")
+        record.finetune_steps = _fine_tune(trainer, loop, len(cloud), run.verbose, f"round {index} fine-tune")
     record.seconds = time.perf_counter() - t0
     run.records.append(record)
     _say_round(run.verbose, record)
@@ -511,45 +511,49 @@ def _restore(model, state: dict, system: ControlAffineSystem, config: TrainConfi
     return trainer, records, best, float(saved.get("seconds", 0.0))
 
 
-def _fine_tune(trainer: Trainer, loop: LoopConfig, cloud: np.ndarray, verbose: bool, desc: str) -> int:
+def _fine_tune(trainer: Trainer, loop: LoopConfig, cloud: int, verbose: bool, desc: str) -> int:
     """The feasibility-first fine-tune after a refuted round; return the steps it took.
 
+    ``cloud`` is how many points this round added to the end of the hard set (its counterexamples and their clouds).
     Every ``loop.finetune_check_every`` steps (after ``finetune_min_iterations``) it stops early when it has done
-    its work and goes on only at a cost: this round's counterexamples and their clouds satisfy the training margin
-    (or have left C), no sample of the last ``finetune_check_every`` steps violated it, and C holds less of S than
-    before the fine-tune (on the pool's fixed samples, ``Trainer.quality``).  A fine-tune that grows C runs its
-    ``finetune_iterations`` steps.  Measured (docs/training.md): pendulum_lqr's fine-tunes each gave back 0.5-1.5
-    points of the kernel after the counterexamples were fixed, and the double integrator's grow C.
+    its work and goes on only at a cost: those points satisfy the training margin (or have left C), no sample of
+    the last ``finetune_check_every`` steps violated it, and C holds less of S than before the fine-tune (on the
+    pool's fixed samples, ``Trainer.quality``).  A fine-tune that grows C runs its ``finetune_iterations`` steps.
+    Measured (docs/training.md): pendulum_lqr's fine-tunes each gave back 0.5-1.5 points of the kernel after the
+    counterexamples were fixed, and the double integrator's grow C.
     """
     every, total = loop.finetune_check_every, loop.finetune_iterations
-    if every <= 0 or len(cloud) == 0:
-        _train_steps(trainer, "feasibility", total, verbose, desc)
-        return total
-    values = {k: torch.as_tensor(v) for k, v in trainer.system.evaluate(cloud).items()}
-    points = torch.as_tensor(cloud, dtype=torch.float64)
+    if every <= 0 or cloud == 0:
+        return _train_steps(trainer, "feasibility", total, verbose, desc)
+    points = trainer.hard_x[-cloud:]
+    values = {k: v[-cloud:] for k, v in trainer.hard_values.items()}
     before = trainer.quality()[0]
-    bar, callback = make_progress(total, verbose, desc)
     clean = 0  # steps running whose samples showed no violation
-    try:
-        for i in range(total):
-            info = trainer.step("feasibility")
-            callback(i + 1, total, {"phase": "feasibility", **info})
-            clean = clean + 1 if info["violation_fraction"] == 0 else 0
-            if i + 1 < loop.finetune_min_iterations or (i + 1) % every or clean < every:
-                continue
-            c, h_theta = (t.detach() for t in trainer.barrier.condition_torch(points, values))
-            if bool(torch.all((c >= trainer.margin) | (h_theta < 0))) and trainer.quality()[0] < before:
-                return i + 1
-    finally:
-        bar.close()
-    return total
+
+    def done(step: int, info: dict) -> bool:
+        nonlocal clean
+        clean = clean + 1 if info["violation_fraction"] == 0 else 0
+        if step < loop.finetune_min_iterations or step % every or clean < every:
+            return False
+        c, h_theta = (t.detach() for t in trainer.barrier.condition_torch(points, values))
+        return bool(torch.all((c >= trainer.margin) | (h_theta < 0))) and trainer.quality()[0] < before
+
+    return _train_steps(trainer, "feasibility", total, verbose, desc, done)
 
 
-def _train_steps(trainer: Trainer, phase: str, count: int, verbose: bool, desc: str) -> None:
-    """``count`` training steps of one phase with a progress bar (fine-tune and expansion rounds)."""
+def _train_steps(trainer: Trainer, phase: str, count: int, verbose: bool, desc: str,
+                 done: Callable[[int, dict], bool] | None = None) -> int:
+    """Up to ``count`` training steps of one phase with a progress bar (fine-tune and expansion rounds).
+
+    ``done(step, info)`` after each step ends them early; return the steps taken.
+    """
     bar, callback = make_progress(count, verbose, desc)
     try:
         for i in range(count):
-            callback(i + 1, count, {"phase": phase, **trainer.step(phase)})
+            info = trainer.step(phase)
+            callback(i + 1, count, {"phase": phase, **info})
+            if done is not None and done(i + 1, info):
+                return i + 1
     finally:
         bar.close()
+    return count

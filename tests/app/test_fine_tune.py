@@ -16,11 +16,9 @@ class _Scripted:
 
     def __init__(self, fixed_from: int, share, violating_until: int = 0):
         self.steps, self.fixed_from, self.share, self.violating_until = 0, fixed_from, share, violating_until
-        self.system = self
         self.barrier = self
-
-    def evaluate(self, x):
-        return {"h": np.ones(len(x))}
+        self.hard_x = torch.zeros((CLOUD, 2), dtype=torch.float64)
+        self.hard_values = {"h": torch.ones(CLOUD, dtype=torch.float64)}
 
     def condition_torch(self, points, values):
         c = torch.full((len(points),), 0.02 if self.steps >= self.fixed_from else -0.1, dtype=torch.float64)
@@ -36,7 +34,7 @@ class _Scripted:
                 "violation_fraction": 0.01 if self.steps <= self.violating_until else 0.0}
 
 
-CLOUD = np.zeros((5, 2))
+CLOUD = 5  # the hard set's last points: this round's
 LOOP = LoopConfig(finetune_iterations=300, finetune_check_every=25, finetune_min_iterations=50)
 
 
@@ -59,7 +57,7 @@ def test_a_fine_tune_that_grows_c_or_leaves_its_cloud_violating_runs_to_its_end(
 
 def test_checks_off_run_every_step():
     trainer = Trainer(get_system("double_integrator"), TrainConfig(samples=64, pool_size=500, hidden=(8,)))
-    steps = _fine_tune(trainer, LoopConfig(finetune_iterations=7, finetune_check_every=0), CLOUD, False, "")
+    steps = _fine_tune(trainer, LoopConfig(finetune_iterations=7, finetune_check_every=0), 0, False, "")
     assert steps == 7 == trainer.step_count
 
 
@@ -71,7 +69,7 @@ def test_a_real_fine_tune_reports_its_steps_and_fixes_what_it_stopped_on():
     trainer.add_hard_points(cloud)
     loop = LoopConfig(finetune_iterations=200, finetune_check_every=10, finetune_min_iterations=10)
     before = trainer.quality()[0]
-    steps = _fine_tune(trainer, loop, cloud, False, "")
+    steps = _fine_tune(trainer, loop, len(cloud), False, "")
     assert 10 <= steps < 200 and trainer.step_count == steps  # an untrained network sheds C fast: it stops early
     c, h_theta = trainer.barrier.condition_torch(torch.as_tensor(cloud), trainer.hard_values)
     assert bool(torch.all((c >= trainer.margin) | (h_theta < 0))) and trainer.quality()[0] < before
