@@ -75,15 +75,10 @@ class LoopConfig:
             raise ValueError("rounds >= 1, fast_grid >= 2, starts >= 0 and finetune_iterations >= 1 are required")
         if not (self.margin_growth >= 1 and self.late_margin_growth >= 1):
             raise ValueError("margin_growth and late_margin_growth must be >= 1")
-        if isinstance(self.slow_margin_rounds, bool) or not isinstance(self.slow_margin_rounds, int) \
-                or self.slow_margin_rounds < 0:
-            raise ValueError("slow_margin_rounds must be an integer >= 0")
-        for name in ("finetune_check_every", "finetune_min_iterations"):
+        for name in ("slow_margin_rounds", "finetune_check_every", "finetune_min_iterations", "grow_passes"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0")
-        if isinstance(self.grow_passes, bool) or not isinstance(self.grow_passes, int) or self.grow_passes < 0:
-            raise ValueError("grow_passes must be an integer >= 0")
         self.grow_scales = tuple(float(v) for v in self.grow_scales)
         if not all(0 < v < 1 for v in self.grow_scales):
             raise ValueError("grow_scales must lie in (0, 1)")
