@@ -30,6 +30,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-cache", action="store_true", help="neither read nor write the HJ cache")
     parser.add_argument("--accuracy", default="very_high", choices=("low", "medium", "high", "very_high"))
     parser.add_argument("--samples", type=int, default=1000, help="samples per axis for the comparison")
+    parser.add_argument("--disturbance", type=float, nargs="+", default=None, metavar="D",
+                        help="HJ only: the robust kernel of x' = f + g u + d, |d_i| <= D_i (one D for all states or "
+                        "one per state); the analytic comparison is then with the kernel without a disturbance")
     args = parser.parse_args(argv)
     try:
         system = get_system(args.system)
@@ -37,6 +40,8 @@ def main(argv: list[str] | None = None) -> int:
         if args.resolution:
             resolution = args.resolution[0] if len(args.resolution) == 1 else tuple(args.resolution)
         if args.source == "analytic":
+            if args.disturbance:
+                raise InputError("--disturbance needs --source hj (the analytic kernels have no disturbance)")
             gt = analytic_ground_truth(system, resolution)
         else:
             gt = hj_ground_truth(
@@ -45,8 +50,10 @@ def main(argv: list[str] | None = None) -> int:
                 cache_dir=args.cache_dir,
                 use_cache=not args.no_cache,
                 accuracy=args.accuracy,
+                disturbance=args.disturbance,
             )
         report = gt.describe()
+        report["disturbance"] = gt.info.get("disturbance")
         if system.kernel is not None:
             cov = coverage_and_leak(lambda x: np.where(system.in_kernel(x), 1.0, -1.0), gt, args.samples)
             sym = (cov.area_k - cov.area_intersection) + cov.leak

@@ -131,21 +131,26 @@ def jax_dynamics(system: ControlAffineSystem, jnp=None) -> tuple[Callable, Calla
     return f, g
 
 
-def _hj_dynamics(system: ControlAffineSystem, jnp, hj):
+def _hj_dynamics(system: ControlAffineSystem, jnp, hj, disturbance: tuple | None = None):
     f, g = jax_dynamics(system, jnp)
     lo = jnp.asarray(system.inputs.lo, dtype=jnp.float64)
     hi = jnp.asarray(system.inputs.hi, dtype=jnp.float64)
     n = system.n
+    if disturbance is None:  # hj needs some disturbance space: one of width 0
+        d_space, d_jacobian = hj.sets.Box(jnp.zeros(1), jnp.zeros(1)), jnp.zeros((n, 1))
+    else:  # x' = f + g u + d with |d_i| <= disturbance[i], d against the controller
+        bound = jnp.asarray(disturbance, dtype=jnp.float64)
+        d_space, d_jacobian = hj.sets.Box(-bound, bound), jnp.eye(n, dtype=jnp.float64)
 
     class _Dynamics(hj.ControlAndDisturbanceAffineDynamics):
-        """x' = f(x) + g(x) u, u in a box, the controller keeps the value up; no disturbance."""
+        """x' = f(x) + g(x) u (+ d), u in a box, the controller keeps the value up, the disturbance pulls it down."""
 
         def __init__(self):
             super().__init__(
                 control_mode="max",
                 disturbance_mode="min",
                 control_space=hj.sets.Box(lo, hi),
-                disturbance_space=hj.sets.Box(jnp.zeros(1), jnp.zeros(1)),
+                disturbance_space=d_space,
             )
 
         def open_loop_dynamics(self, state, time):
@@ -155,7 +160,7 @@ def _hj_dynamics(system: ControlAffineSystem, jnp, hj):
             return g(state)
 
         def disturbance_jacobian(self, state, time):
-            return jnp.zeros((n, 1))
+            return d_jacobian
 
     return _Dynamics()
 
@@ -194,6 +199,9 @@ class HJSettings:
     target: str = "safe_set"  # l: "safe_set" (signed distance to the true safe set) or "h"
     accuracy: str = "very_high"  # hj-reachability's SolverSettings.with_accuracy
     margin: float = DEFAULT_MARGIN  # grid padding beyond the safe-set box
+    # An additive disturbance x' = f + g u + d, |d_i| <= disturbance[i] (one bound per state, or one for all), that
+    # works against the controller: the robust viability kernel.  None (or all zero): none.
+    disturbance: Any = None
 
 
 def _settings(resolution, options: dict) -> HJSettings:
@@ -202,6 +210,20 @@ def _settings(resolution, options: dict) -> HJSettings:
     if unknown:
         raise InputError(f"unknown HJ settings {unknown} (known: {known})")
     return HJSettings(resolution=resolution, **options)
+
+
+def _disturbance(system, disturbance) -> tuple | None:
+    """The disturbance bound per state as floats, None when there is none; InputError when it is not a bound."""
+    if disturbance is None:
+        return None
+    values = [disturbance] if isinstance(disturbance, (int, float)) else list(disturbance)
+    if len(values) == 1:
+        values = values * system.n
+    if len(values) != system.n or not all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) and v >= 0 for v in values
+    ):
+        raise InputError(f"disturbance must be one bound >= 0 or {system.n} of them (one per state), got {disturbance!r}")
+    return tuple(float(v) for v in values) if any(values) else None
 
 
 def hj_unsupported(system) -> str | None:
@@ -234,6 +256,7 @@ def _hj_setup(system, st: HJSettings):
     ):
         raise InputError("time_horizon, check_interval and tolerance must be positive and finite, margin >= 0")
     res = check_resolution(system, resolution)
+    disturbance = _disturbance(system, st.disturbance)
     lo, hi = grid_domain(system, margin)
     periodic = tuple(system.periodic)
     settings_key = {
@@ -250,6 +273,8 @@ def _hj_setup(system, st: HJSettings):
         "check_interval": float(check_interval),
         "hj_reachability": _hj_version(),
     }
+    if disturbance is not None:  # only then: the keys of the kernels without one stay as they were
+        settings_key["disturbance"] = [float(v).hex() for v in disturbance]
     key = hashlib.sha256(json.dumps(settings_key, sort_keys=True).encode()).hexdigest()
     return res, lo, hi, periodic, key
 
@@ -289,11 +314,14 @@ def hj_ground_truth(
     False and a warning is issued).  ``target="safe_set"`` takes l as the signed distance to the
     true safe set (the box or union the system was written from, as the analytic kernels are);
     ``target="h"`` takes l = h.  ``options`` are those fields of HJSettings (and ``accuracy``,
-    ``margin``).  ``announce(line)`` is told, before a solve (not on a cache hit), what is being
+    ``margin``); ``disturbance`` (one bound per state) solves for the robust kernel of x' = f + g u + d,
+    |d_i| <= disturbance[i], the states kept safe whatever the disturbance does.  ``announce(line)`` is
+    told, before a solve (not on a cache hit), what is being
     computed: a solve takes seconds (2-D, about 120 nodes per axis) to minutes.
     """
     st = _settings(resolution, options)
     res, lo, hi, periodic, key = _hj_setup(system, st)
+    disturbance = _disturbance(system, st.disturbance)
     jax, _, _ = import_hj()
     cache_path = None
     if use_cache:
@@ -338,6 +366,7 @@ def hj_ground_truth(
         "tolerance": float(st.tolerance),
         "target": st.target,
         "accuracy": st.accuracy,
+        "disturbance": None if disturbance is None else list(disturbance),
         "seconds": seconds,
         "from_cache": False,
         "hj_reachability": _hj_version(),
@@ -369,7 +398,7 @@ def _solve(system, st: HJSettings, l_open: np.ndarray, lo, hi, res, periodic, sh
     settings = hj.SolverSettings.with_accuracy(
         st.accuracy, value_postprocessor=lambda t, v: jnp.maximum(jnp.minimum(v, l_jax), floor)
     )
-    dynamics = _hj_dynamics(system, jnp, hj)
+    dynamics = _hj_dynamics(system, jnp, hj, _disturbance(system, st.disturbance))
     values, t, changes = l_jax, 0.0, []
     chunks = int(math.ceil(st.time_horizon / st.check_interval))
     bar = tqdm(total=chunks, desc=f"HJ {system.name} {'x'.join(map(str, res))}", file=sys.stderr, leave=False) \
