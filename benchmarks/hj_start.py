@@ -5,7 +5,8 @@ already holds the kernel, so this measures a start taken from it instead, on the
 left-turn piece (benchmarks.dubins_pieces):
 
 1. V is solved with l = h (``target="h"``, so V <= h up to the grid) on a 41^3 grid, optionally for U scaled
-   by ``--u-scale`` (a smaller kernel, with slack at its edge under the full U);
+   by ``--u-scale`` (a smaller kernel, with slack at its edge under the full U) or against a disturbance
+   ``--disturbance D`` on every state (the robust kernel, with slack D |grad V|_1 on its boundary);
 2. a fresh network (the learner's 32x32 tanh) is fitted by Adam so that h - MLP^2 follows V - eps:
    ``sqrt``: |MLP| regressed on sqrt(max(h - V, 0) + eps); ``direct``: h - MLP^2 and its gradient regressed
    on V - eps and grad V (gradient weight ``--gradient-weight``);
@@ -107,6 +108,8 @@ def main() -> None:
     p.add_argument("--pieces", nargs="+", default=["left", "full"], choices=["left", "right", "full"])
     p.add_argument("--forms", nargs="+", default=["sqrt", "direct"], choices=["sqrt", "direct"])
     p.add_argument("--u-scale", type=float, nargs="+", default=[1.0])
+    p.add_argument("--disturbance", type=float, default=0.0,
+                   help="V of the robust kernel: |d_i| <= this on every state, against the controller (slack for the fit)")
     p.add_argument("--eps", type=float, default=0.01)
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--gradient-weight", type=float, default=1.0)
@@ -114,6 +117,7 @@ def main() -> None:
     p.add_argument("--train-on", action="store_true", help="go on with the Trainer from each start fitted at U scale 1")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", default="benchmarks/results")
+    p.add_argument("--name", default="hj_start", help="results file name (without .md/.json)")
     args = p.parse_args()
     torch.set_num_threads(1)
     warnings.filterwarnings("ignore", message="HJ kernel")  # the 41^3 solves stop at their horizon (documented)
@@ -125,16 +129,18 @@ def main() -> None:
         x = system.lo + (system.hi - system.lo) * np.random.default_rng(args.seed + 1).random((args.samples, system.n))
         kernel = kernel_gt.value(x) >= 0
         for factor in args.u_scale:
-            value_gt = hj_ground_truth(scaled_inputs(system, factor), resolution=GRID, progress=False, target="h")
+            value_gt = hj_ground_truth(scaled_inputs(system, factor), resolution=GRID, progress=False, target="h",
+                                       disturbance=args.disturbance or None)
             if factor == 1.0:
-                rows.append({"piece": name, "start": "grid V", "u_scale": factor,
+                rows.append({"piece": name, "start": "grid V", "u_scale": factor, "disturbance": args.disturbance,
                              **check(system, kernel, grid_condition(system, value_gt, x))})
             for form in args.forms:
                 t0 = time.perf_counter()
                 barrier = fit(system, value_gt, form, args.eps, args.steps, args.gradient_weight, args.seed)
                 seconds = time.perf_counter() - t0
                 start = f"fit ({form}{', gradient weight %g' % args.gradient_weight if form == 'direct' else ''})"
-                rows.append({"piece": name, "start": start, "u_scale": factor, "seconds": round(seconds, 1),
+                rows.append({"piece": name, "start": start, "u_scale": factor, "disturbance": args.disturbance,
+                             "seconds": round(seconds, 1),
                              **check(system, kernel, barrier.evaluate(x))})
                 print(json.dumps(rows[-1]), flush=True)
                 if not args.train_on or factor != 1.0:  # the continuations start from the kernel of U itself
@@ -147,7 +153,7 @@ def main() -> None:
                     t0 = time.perf_counter()
                     trained = trainer.run(None)
                     rows.append({"piece": name, "start": f"{start}, then trained {json.dumps(overrides)}",
-                                 "u_scale": factor, "seconds": round(time.perf_counter() - t0, 1),
+                                 "u_scale": factor, "disturbance": args.disturbance, "seconds": round(time.perf_counter() - t0, 1),
                                  "events": [e["kind"] for e in trainer.history.collapses],
                                  **check(system, kernel, trained.evaluate(x))})
                     print(json.dumps(rows[-1]), flush=True)
@@ -160,18 +166,18 @@ def main() -> None:
              f"network fitted to V − {args.eps:g} ({args.steps} Adam steps), checked on {args.samples} uniform samples of X "
              "(coverage, leak: shares of the piece's own 41³ kernel; violating: share of C with c < 0 under the "
              "piece's U).", "",
-             "| piece | start | U scale | training events | coverage | leak | C violating | min c | violators' h_θ (10/50/90 %) | seconds |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+             "| piece | start | U scale | disturbance | training events | coverage | leak | C violating | min c | violators' h_θ (10/50/90 %) | seconds |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         minc = "—" if r["min_c"] is None else f"{r['min_c']:.3f}"
         quant = " / ".join(f"{q:.3f}" for q in r.get("violator_h_theta_10_50_90", [])) or "—"
         events = ", ".join(r["events"]) if r.get("events") else "—"
-        lines.append(f"| {r['piece']} | {r['start']} | {r['u_scale']:g} | {events} | {pct(r['coverage'])} | {pct(r['leak'])} | "
+        lines.append(f"| {r['piece']} | {r['start']} | {r['u_scale']:g} | {r.get('disturbance', 0):g} | {events} | {pct(r['coverage'])} | {pct(r['leak'])} | "
                      f"{100 * r['violating']:.2f} % | {minc} | {quant} | {r.get('seconds', '—')} |")
     lines += ["", "Training events are the Trainer's (docs/training.md): after a collapse it restarts from a fresh network, "
               "so such a row no longer starts from the fit. The reading is in docs/training.md "
               "(\"The HJ value function as a start\")."]
-    write_results(args.out, "hj_start", info, rows, "\n".join(lines) + "\n")
+    write_results(args.out, args.name, info, rows, "\n".join(lines) + "\n")
 
 
 if __name__ == "__main__":
