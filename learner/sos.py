@@ -107,6 +107,7 @@ class SOSData:
     ideal: list
     equilibrium: np.ndarray  # in x
     safe_from: str  # "h" or "safe box"
+    equilibrium_input: np.ndarray | None = None  # u_e with f(x_e) + g(x_e) u_e = 0, inside U (None: 0)
 
     @property
     def reduced(self) -> tuple:
@@ -165,18 +166,29 @@ def sos_data(system: ControlAffineSystem, inset: float) -> SOSData:
         safe = [p for p in (_face(fmap, i, lo[i] + inset * half[i], hi[i] - inset * half[i]) for i in range(n))
                 if p is not None]
         safe_from = "safe box"
-    return SOSData(fmap, fields, region, safe, fmap.ideal(), _equilibrium(system), safe_from)
+    xe, ue = _equilibrium(system)
+    return SOSData(fmap, fields, region, safe, fmap.ideal(), xe, safe_from, ue)
 
 
-def _equilibrium(system: ControlAffineSystem) -> np.ndarray:
-    """The centre of the safe box (or of X) if it is an equilibrium with u = 0 in U."""
+def _equilibrium(system: ControlAffineSystem) -> tuple[np.ndarray, np.ndarray]:
+    """(x_e, u_e): the centre of the safe box (or of X) and an input u_e strictly inside U that holds it there.
+
+    u_e solves g(x_e) u = -f(x_e) in least squares (u = 0 where f(x_e) = 0 and 0 is inside U, as for an
+    unactuated rest; the hover thrust of a quadrotor otherwise); a residual above 1e-9 or a u_e on or outside
+    U's boundary is refused: the LQR start needs an equilibrium the inputs can hold with room to spare.
+    """
     lo, hi = system.safe_set_bounds()
     xe = (np.maximum(lo, system.lo) + np.minimum(hi, system.hi)) / 2
     ev = system.evaluate(xe[None, :])
-    if np.max(np.abs(ev["f"][0])) > 1e-9 or not np.all(system.inputs.A @ np.zeros(system.m) <= system.inputs.b - 1e-9):
+    f0, g0 = ev["f"][0], ev["g"][0].reshape(system.n, system.m)
+    ue = np.zeros(system.m) if np.max(np.abs(f0)) <= 1e-12 else np.linalg.lstsq(g0, -f0, rcond=None)[0]
+    residual = float(np.max(np.abs(f0 + g0 @ ue)))
+    if residual > 1e-9 or not np.all(system.inputs.A @ ue <= system.inputs.b - 1e-9):
         raise InputError(f"--method sos starts from the linearization at the centre of S, {xe.tolist()}, which must "
-                         "be an equilibrium with u = 0 inside U")
-    return xe
+                         "be an equilibrium held by an input strictly inside U (f + g u = 0 has "
+                         + (f"the nearest solution u = {np.round(ue, 6).tolist()} on or outside U)" if residual <= 1e-9
+                            else f"no solution: residual {residual:.3g})"))
+    return xe, ue
 
 
 # The start: a level set of the LQR Lyapunov function ------------------------------------------
@@ -188,7 +200,9 @@ def lqr_quadratic(system: ControlAffineSystem, data: SOSData) -> Poly:
     in s and c, and equal to the offset to second order).
     """
     fmap, xe, n = data.fmap, data.equilibrium, system.n
-    A = np.asarray(ca.Function("A", [system.x], [ca.jacobian(system.f, system.x)])(xe), dtype=float)
+    ue = np.zeros(system.m) if data.equilibrium_input is None else data.equilibrium_input
+    closed = system.f + ca.mtimes(system.g, ca.DM(ue.reshape(-1, 1)))  # the field at the holding input u_e
+    A = np.asarray(ca.Function("A", [system.x], [ca.jacobian(closed, system.x)])(xe), dtype=float)
     B = np.asarray(ca.Function("B", [system.x], [system.g])(xe), dtype=float).reshape(n, -1)
     D = np.diag(fmap.scale)
     Ay, By = np.linalg.solve(D, A @ D), np.linalg.solve(D, B)

@@ -137,3 +137,37 @@ def test_the_filters_run_on_a_polynomial_barrier():
     # Independent of the filter's own account: every simulated state of the CBF-QP runs is in the kernel.
     states = np.concatenate([r.x.reshape(-1, 2) for r in runs if r.name.startswith("cbf_qp")])
     assert system.in_kernel(states).all()
+
+
+def drifting_scalar(push: float = 0.5) -> ControlAffineSystem:
+    """x' = x + push + u, |u| <= 1, S = [-2, 2]: held at the centre x = 0 by u = -push only.
+
+    Closed form: x' = 0 needs u = -(x + push) in [-1, 1], and outside that interval every input lets x run
+    away, so the kernel is [-1 - push, 1 - push] (for |push| < 1).
+    """
+    x = ca.SX.sym("x", 1)
+    return ControlAffineSystem(
+        name="drifting_scalar", x=x, f=x + push, g=ca.DM([[1.0]]) + 0 * x,
+        h=soft_min(box_constraints(x, [-2.0], [2.0], [0]), 20.0),
+        state_lo=(-3.0,), state_hi=(3.0,), inputs=InputPolytope.box([-U_MAX], [U_MAX]),
+        state_names=("x",), input_names=("u",), safe_box=((-2.0,), (2.0,)), params={"push": float(push)},
+    )
+
+
+def test_an_equilibrium_held_by_a_nonzero_input_starts_the_synthesis():
+    data = sos_data(drifting_scalar(0.5), 0.0)
+    np.testing.assert_allclose(data.equilibrium_input, [-0.5], atol=1e-12)
+    result = synthesize(drifting_scalar(0.5), SOSConfig(degree=2, iterations=30))
+    lo, hi = _zero_set(result.barrier)
+    assert -1.5 - 1e-4 <= lo and hi <= 0.5 + 1e-4  # inside the closed-form kernel [-1.5, 0.5] ...
+    assert hi - lo >= 0.95 * 2.0  # ... and close to all of it
+    assert prove(result.barrier, max_seconds=20.0).status == "passed"
+
+
+def test_an_equilibrium_that_needs_an_input_outside_u_is_refused():
+    with pytest.raises(InputError, match=r"strictly inside U .*u = \[-3.0\] on or outside U"):
+        sos_data(drifting_scalar(3.0), 0.0)
+    from pcbf_verify.systems import get_system
+
+    system = get_system("planar_quadrotor")  # hovers at the centre of the room on half its thrust per rotor
+    np.testing.assert_allclose(sos_data(system, 0.01).equilibrium_input, [system.params["mass"] * 9.81 / 2] * 2)
