@@ -24,7 +24,8 @@ S = {s_i(z) >= 0}:
 The bilinear terms are fixed in turn (alternation): the multiplier step fixes b and maximizes eps (trace of the
 lambda_v Gram matrices = 1); the barrier step fixes lambda_v, sigma_0 and eps (at ``keep`` eps*) and maximizes
 the objective; the current b stays feasible in it.  The start is t (1 - V/rho), V the LQR Lyapunov function of
-the linearization at the equilibrium, t the largest scale <= 1 with t (1 - V/rho) <= s_i on X.  The surrogate
+the linearization at the equilibrium (the centre of S, held by an input u_e strictly inside U: 0 for the
+pendulums, the hover thrust for a quadrotor), t the largest scale <= 1 with t (1 - V/rho) <= s_i on X.  The surrogate
 can rise while the set shrinks, so the round with the largest set is the result.
 
 Trigonometric systems use the substitution s = sin, c = cos with s^2 + c^2 = 1 rather than a Taylor model: the

@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Regenerate the committed example reports: reports/double_integrator/ and reports/inverted_pendulum/.
+# Regenerate the committed example reports: reports/double_integrator/, reports/inverted_pendulum/ and
+# reports/quadrotor/ (12 states: the statistical check, 10^7 samples of C and 1000 IPOPT starts; about 25 minutes).
 #
 # Per system: the learn-verify loop (pcbf-train --rounds), pcbf-certify into a fresh folder,
 # pdflatex on appendix_standalone.tex -> appendix.pdf, and the folder (with model.pt) copied
@@ -7,10 +8,11 @@
 # report says refuted or inconclusive, and the script goes on with the next system.
 # Environment:
 #   PCBF_REPORTS_DIR   where the reports go (default reports/; a smoke test points it into /tmp)
-#   PCBF_SYSTEMS       systems to run (default "double_integrator inverted_pendulum")
+#   PCBF_SYSTEMS       systems to run (default "double_integrator inverted_pendulum quadrotor")
 #   PCBF_ROUNDS        learn-verify rounds (default 10)
 #   PCBF_TRAIN_ARGS    extra pcbf-train flags, e.g. "--iterations 50" for a smoke test
-#   PCBF_CERTIFY_ARGS  extra pcbf-certify flags
+#   PCBF_CERTIFY_ARGS  extra pcbf-certify flags (after the system's own: above 6 states
+#                      "--accept statistical --samples 10000000 --starts 1000", the sound proof's limit)
 #   PCBF_RECERTIFY     if set: no training; certify the model already in $PCBF_REPORTS_DIR/<system>/model.pt
 #                      (after a change to the certifier, the committed reports are rewritten for the same models)
 # Exit code: 0 when every report was written (whatever its verdict), else the first failure's.
@@ -22,7 +24,7 @@ WORK=$(mktemp -d "${TMPDIR:-/tmp}/pcbf-reports.XXXXXX")
 trap 'rm -rf "$WORK"' EXIT
 status=0
 mkdir -p "$DEST"
-for system in ${PCBF_SYSTEMS:-double_integrator inverted_pendulum}; do
+for system in ${PCBF_SYSTEMS:-double_integrator inverted_pendulum quadrotor}; do
   echo "== $system"
   model="$WORK/$system/model.pt"
   out="$WORK/$system/report"
@@ -40,8 +42,11 @@ for system in ${PCBF_SYSTEMS:-double_integrator inverted_pendulum}; do
     continue
   fi
   cert=0
+  own=""
+  states=$(.venv/bin/python -c 'import sys; from pcbf_verify.systems import get_system; print(get_system(sys.argv[1]).n)' "$system")
+  if [ "$states" -gt 6 ]; then own="--accept statistical --samples 10000000 --starts 1000"; fi
   # shellcheck disable=SC2086
-  .venv/bin/pcbf-certify "$model" --out "$out" ${PCBF_CERTIFY_ARGS:-} || cert=$?
+  .venv/bin/pcbf-certify "$model" --out "$out" $own ${PCBF_CERTIFY_ARGS:-} || cert=$?
   if [ ! -f "$out/certificate.json" ]; then
     echo "make_reports: pcbf-certify $system wrote no report (exit $cert)" >&2
     [ "$status" -ne 0 ] || status=$cert
