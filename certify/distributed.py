@@ -28,9 +28,8 @@ from certify.falsify import start_points
 from certify.grid import grid_check
 from certify.prove import (
     MAX_PROOF_DIM,
-    SPLIT_RULES,
     ProofSettings,
-    check_args,
+    checked_settings,
     condition_decider,
     proof_box,
     skipped_result,
@@ -40,7 +39,6 @@ from certify.run import Checks
 from certify.sampling_tasks import nlp_from_points
 from certify.search import Budget, Region, boxes_volume, branch_and_bound, stack_boxes
 from certify.statistical import StatisticalConfig, statistical_check
-from pcbf_verify.errors import InputError
 
 TASK_TARGET = 32  # subtrees per proof (about; rounded to a grid)
 
@@ -98,10 +96,7 @@ def prove_distributed(barrier, margin: float = 0.0, level: float = 0.0, settings
     evenly among the subtrees, ``max_seconds`` is one deadline for all of them.
     """
     overrides.pop("progress", None)  # the subtrees report no progress
-    settings = ProofSettings.with_overrides(settings, overrides)
-    check_args(barrier, settings.budget(), margin=margin, level=level)
-    if settings.split not in SPLIT_RULES:
-        raise InputError(f"split must be one of {SPLIT_RULES}, got {settings.split!r}")
+    settings = checked_settings(barrier, settings, overrides, margin, level)
     system = barrier.system
     if system.n > MAX_PROOF_DIM:
         return skipped_result("proof", barrier, "proof")

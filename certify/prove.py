@@ -221,6 +221,15 @@ def error_result(name: str, exc: Exception, seconds: float) -> CheckResult:
     )
 
 
+def checked_settings(barrier, settings, overrides: dict, margin: float, level: float) -> ProofSettings:
+    """``settings`` with the keyword ``overrides`` applied, checked with the arguments (InputError otherwise)."""
+    settings = ProofSettings.with_overrides(settings, overrides)
+    check_args(barrier, settings.budget(), margin=margin, level=level)
+    if settings.split not in SPLIT_RULES:
+        raise InputError(f"split must be one of {SPLIT_RULES}, got {settings.split!r}")
+    return settings
+
+
 def prove(
     barrier,
     margin: float = 0.0,
@@ -236,10 +245,7 @@ def prove(
     inconclusive: boxes left undecided at the budget (never passed); skipped above MAX_PROOF_DIM dimensions.
     ``settings`` (or keyword ``overrides`` of its fields, e.g. ``max_seconds=30``) sets the search.
     """
-    settings = ProofSettings.with_overrides(settings, overrides)
-    check_args(barrier, settings.budget(), margin=margin, level=level)
-    if settings.split not in SPLIT_RULES:
-        raise InputError(f"split must be one of {SPLIT_RULES}, got {settings.split!r}")
+    settings = checked_settings(barrier, settings, overrides, margin, level)
     system = barrier.system
     if system.n > MAX_PROOF_DIM:
         return skipped_result("proof", barrier, "proof")
