@@ -12,7 +12,7 @@ import re
 import sys
 import time
 import warnings
-from dataclasses import dataclass, fields
+from dataclasses import dataclass, fields, replace
 from pathlib import Path
 from typing import Any, Callable
 
@@ -204,12 +204,14 @@ class HJSettings:
     disturbance: Any = None
 
 
-def _settings(resolution, options: dict) -> HJSettings:
+def _settings(system, resolution, options: dict) -> HJSettings:
+    """The settings of a solve for ``system`` (its disturbance bound as one float per state, or None)."""
     known = [f.name for f in fields(HJSettings) if f.name != "resolution"]
     unknown = sorted(set(options) - set(known))
     if unknown:
         raise InputError(f"unknown HJ settings {unknown} (known: {known})")
-    return HJSettings(resolution=resolution, **options)
+    st = HJSettings(resolution=resolution, **options)
+    return replace(st, disturbance=_disturbance(system, st.disturbance))
 
 
 def _disturbance(system, disturbance) -> tuple | None:
@@ -256,7 +258,6 @@ def _hj_setup(system, st: HJSettings):
     ):
         raise InputError("time_horizon, check_interval and tolerance must be positive and finite, margin >= 0")
     res = check_resolution(system, resolution)
-    disturbance = _disturbance(system, st.disturbance)
     lo, hi = grid_domain(system, margin)
     periodic = tuple(system.periodic)
     settings_key = {
@@ -273,8 +274,8 @@ def _hj_setup(system, st: HJSettings):
         "check_interval": float(check_interval),
         "hj_reachability": _hj_version(),
     }
-    if disturbance is not None:  # only then: the keys of the kernels without one stay as they were
-        settings_key["disturbance"] = [float(v).hex() for v in disturbance]
+    if st.disturbance is not None:  # only then: the keys of the kernels without one stay as they were
+        settings_key["disturbance"] = [float(v).hex() for v in st.disturbance]
     key = hashlib.sha256(json.dumps(settings_key, sort_keys=True).encode()).hexdigest()
     return res, lo, hi, periodic, key
 
@@ -292,7 +293,7 @@ def hj_cache_file(
 
     ``options`` are the other fields of HJSettings (time_horizon, tolerance, check_interval, target, accuracy, margin).
     """
-    key = _hj_setup(system, _settings(resolution, options))[-1]
+    key = _hj_setup(system, _settings(system, resolution, options))[-1]
     return _cache_file(system, key, cache_dir)
 
 
@@ -319,9 +320,8 @@ def hj_ground_truth(
     told, before a solve (not on a cache hit), what is being
     computed: a solve takes seconds (2-D, about 120 nodes per axis) to minutes.
     """
-    st = _settings(resolution, options)
+    st = _settings(system, resolution, options)
     res, lo, hi, periodic, key = _hj_setup(system, st)
-    disturbance = _disturbance(system, st.disturbance)
     jax, _, _ = import_hj()
     cache_path = None
     if use_cache:
@@ -366,7 +366,7 @@ def hj_ground_truth(
         "tolerance": float(st.tolerance),
         "target": st.target,
         "accuracy": st.accuracy,
-        "disturbance": None if disturbance is None else list(disturbance),
+        "disturbance": None if st.disturbance is None else list(st.disturbance),
         "seconds": seconds,
         "from_cache": False,
         "hj_reachability": _hj_version(),
@@ -398,7 +398,7 @@ def _solve(system, st: HJSettings, l_open: np.ndarray, lo, hi, res, periodic, sh
     settings = hj.SolverSettings.with_accuracy(
         st.accuracy, value_postprocessor=lambda t, v: jnp.maximum(jnp.minimum(v, l_jax), floor)
     )
-    dynamics = _hj_dynamics(system, jnp, hj, _disturbance(system, st.disturbance))
+    dynamics = _hj_dynamics(system, jnp, hj, st.disturbance)
     values, t, changes = l_jax, 0.0, []
     chunks = int(math.ceil(st.time_horizon / st.check_interval))
     bar = tqdm(total=chunks, desc=f"HJ {system.name} {'x'.join(map(str, res))}", file=sys.stderr, leave=False) \
