@@ -48,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     info = machine()
     model_path = Path(args.model)
     barrier = load_model(model_path).barrier
-    sets = quality(model_path)  # C's share of S, the start region's share in C, h_theta at the goal
+    sets = quality(barrier)  # C's share of S, the start region's share in C, h_theta at the goal
     t0 = time.perf_counter()
     entry, runs = flight_study(barrier, count=args.starts, seed=args.seed)
     seconds = time.perf_counter() - t0

@@ -26,10 +26,9 @@ from pcbf_verify.filters.flight import Flight
 ROOT = Path(__file__).resolve().parent.parent
 
 
-def quality(model: Path, samples: int = 200_000, starts: int = 2000, seed: int = 1) -> dict:
+def quality(barrier, samples: int = 200_000, starts: int = 2000, seed: int = 1) -> dict:
     """C's share of S, the violating share of C and min c, the start region's share in C, h_theta at the goal."""
-    loaded = load_model(model)
-    barrier, system = loaded.barrier, loaded.barrier.system
+    system = barrier.system
     rng = np.random.default_rng(seed)
     x = safe_samples(system, samples, seed)  # uniform on S (S is under 1 % of X: uniform samples of X hold few of C)
     ev = barrier.evaluate(x)
@@ -94,7 +93,7 @@ def main() -> None:
     folder.mkdir(parents=True, exist_ok=True)
     # Every training first: a child forked after quality() had grown this process would inherit its peak RSS.
     rows = [run(g, folder, args.seed) for g in args.gammas]
-    rows = [r if "error" in r else {**r, **quality(Path(r.pop("model")))} for r in rows]
+    rows = [r if "error" in r else {**r, **quality(load_model(Path(r.pop("model"))).barrier)} for r in rows]
     write_results(args.out, "quadrotor_train", info, rows, _markdown(info, rows))
 
 

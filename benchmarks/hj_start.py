@@ -131,16 +131,15 @@ def main() -> None:
         for factor in args.u_scale:
             value_gt = hj_ground_truth(scaled_inputs(system, factor), resolution=GRID, progress=False, target="h",
                                        disturbance=args.disturbance or None)
+            where = {"piece": name, "u_scale": factor, "disturbance": args.disturbance}
             if factor == 1.0:
-                rows.append({"piece": name, "start": "grid V", "u_scale": factor, "disturbance": args.disturbance,
-                             **check(system, kernel, grid_condition(system, value_gt, x))})
+                rows.append({**where, "start": "grid V", **check(system, kernel, grid_condition(system, value_gt, x))})
             for form in args.forms:
                 t0 = time.perf_counter()
                 barrier = fit(system, value_gt, form, args.eps, args.steps, args.gradient_weight, args.seed)
                 seconds = time.perf_counter() - t0
                 start = f"fit ({form}{', gradient weight %g' % args.gradient_weight if form == 'direct' else ''})"
-                rows.append({"piece": name, "start": start, "u_scale": factor, "disturbance": args.disturbance,
-                             "seconds": round(seconds, 1),
+                rows.append({**where, "start": start, "seconds": round(seconds, 1),
                              **check(system, kernel, barrier.evaluate(x))})
                 print(json.dumps(rows[-1]), flush=True)
                 if not args.train_on or factor != 1.0:  # the continuations start from the kernel of U itself
@@ -152,8 +151,8 @@ def main() -> None:
                     trainer.say = None
                     t0 = time.perf_counter()
                     trained = trainer.run(None)
-                    rows.append({"piece": name, "start": f"{start}, then trained {json.dumps(overrides)}",
-                                 "u_scale": factor, "disturbance": args.disturbance, "seconds": round(time.perf_counter() - t0, 1),
+                    rows.append({**where, "start": f"{start}, then trained {json.dumps(overrides)}",
+                                 "seconds": round(time.perf_counter() - t0, 1),
                                  "events": [e["kind"] for e in trainer.history.collapses],
                                  **check(system, kernel, trained.evaluate(x))})
                     print(json.dumps(rows[-1]), flush=True)

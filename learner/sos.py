@@ -108,7 +108,7 @@ class SOSData:
     ideal: list
     equilibrium: np.ndarray  # in x
     safe_from: str  # "h" or "safe box"
-    equilibrium_input: np.ndarray | None = None  # u_e with f(x_e) + g(x_e) u_e = 0, inside U (None: 0)
+    equilibrium_input: np.ndarray  # u_e with f(x_e) + g(x_e) u_e = 0, strictly inside U
 
     @property
     def reduced(self) -> tuple:
@@ -182,7 +182,7 @@ def _equilibrium(system: ControlAffineSystem) -> tuple[np.ndarray, np.ndarray]:
     xe = (np.maximum(lo, system.lo) + np.minimum(hi, system.hi)) / 2
     ev = system.evaluate(xe[None, :])
     f0, g0 = ev["f"][0], ev["g"][0].reshape(system.n, system.m)
-    ue = np.zeros(system.m) if np.max(np.abs(f0)) <= 1e-12 else np.linalg.lstsq(g0, -f0, rcond=None)[0]
+    ue = np.linalg.lstsq(g0, -f0, rcond=None)[0]  # exactly 0 where f(x_e) = 0
     residual = float(np.max(np.abs(f0 + g0 @ ue)))
     if residual > 1e-9 or not np.all(system.inputs.A @ ue <= system.inputs.b - 1e-9):
         raise InputError(f"--method sos starts from the linearization at the centre of S, {xe.tolist()}, which must "
@@ -201,8 +201,7 @@ def lqr_quadratic(system: ControlAffineSystem, data: SOSData) -> Poly:
     in s and c, and equal to the offset to second order).
     """
     fmap, xe, n = data.fmap, data.equilibrium, system.n
-    ue = np.zeros(system.m) if data.equilibrium_input is None else data.equilibrium_input
-    closed = system.f + ca.mtimes(system.g, ca.DM(ue.reshape(-1, 1)))  # the field at the holding input u_e
+    closed = system.f + ca.mtimes(system.g, ca.DM(data.equilibrium_input.reshape(-1, 1)))  # the field at the holding input u_e
     A = np.asarray(ca.Function("A", [system.x], [ca.jacobian(closed, system.x)])(xe), dtype=float)
     B = np.asarray(ca.Function("B", [system.x], [system.g])(xe), dtype=float).reshape(n, -1)
     D = np.diag(fmap.scale)
