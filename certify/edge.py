@@ -106,6 +106,11 @@ def prove_edge(
         return skipped_result("edge", barrier, "edge proof")
     start = time.perf_counter()
     n = system.n
+    wraps = barrier.not_periodic_state() if any(system.periodic) else None
+    if wraps is not None:
+        # The faces along a periodic state are skipped below only because h_theta is the same on both of them.
+        return CheckResult("edge", "error", f"edge proof could not run: h_theta is not provably 2 pi periodic in the "
+                           f"periodic state '{wraps}', so its faces cannot be skipped", time.perf_counter() - start)
     faces = [(i, side) for i in range(n) if not system.periodic[i] for side in ("lo", "hi")]
     found = _Faces()
     try:

@@ -144,6 +144,12 @@ def certify_barrier(
         # says nothing about the other side, so the condition would not imply invariance there.
         raise InputError(f"{barrier.kind} barrier on '{barrier.system.name}': h_theta uses |.|, min or max, "
                          "but the certified condition needs a C^1 h_theta (write the safe set with soft_min)")
+    wraps = barrier.not_periodic_state()
+    if wraps is not None:
+        # The claim skips the edge rule along a periodic state; without a 2 pi periodic h_theta, C leaves through it.
+        raise InputError(f"{barrier.kind} barrier on '{barrier.system.name}': h_theta is not provably 2 pi periodic "
+                         f"in the periodic state '{wraps}' (a polynomial needs sin/cos features of it), so C could "
+                         "wrap around through its faces, where the edge rule is not checked")
     margin = float(options.margin)
     t_start = time.perf_counter()
     checks = _search_checks(run, barrier, options, progress)

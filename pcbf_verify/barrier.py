@@ -39,6 +39,7 @@ from pcbf_verify.ops.network import (
     mlp_torch,
 )
 from pcbf_verify.systems.base import ControlAffineSystem
+from pcbf_verify.systems.periodic import not_periodic_in
 
 ACTIVATIONS = _OPS  # name -> Activation (pcbf_verify.ops): the one definition of each
 GRAPH_FORMS = True  # linear forms of the system's graph beside its mean-value forms (pcbf_verify.ops.graph_forms)
@@ -116,6 +117,20 @@ class Barrier(ABC):
     def smooth(self) -> bool:
         """Whether h_theta is C^1 as written (no |.|, min or max in it): the condition needs grad h_theta."""
         return not has_nonsmooth(ca.Function("h_theta", [self.system.x], [self.casadi_expression()]))
+
+    def not_periodic_state(self) -> str | None:
+        """The first state marked periodic in which h_theta is not provably 2 pi periodic (its name), or None.
+
+        The edge rule of X is skipped along a periodic state because its two faces are the same angles; that
+        holds only if h_theta takes the same value there.  A network sees sin and cos of the state, but a
+        polynomial over the plain angle, or an analytic expression in it, need not: C could then reach the face
+        theta = pi and wrap around to theta = -pi, where h_theta < 0.  Proved as for f, g, h (systems.periodic).
+        """
+        expression = ca.densify(self.casadi_expression())
+        for i, periodic in enumerate(self.system.periodic):
+            if periodic and not_periodic_in(self.system.x, [("h_theta", expression)], i) is not None:
+                return self.system.state_names[i]
+        return None
 
     def network_form(self) -> NetworkForm | None:
         """The network of h - MLP^2 for matrix-form evaluation; None for other kinds."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import itertools
 import math
 from dataclasses import dataclass
+from fractions import Fraction
 
 import numpy as np
 
@@ -16,6 +17,9 @@ _COND_MAX = 1e10
 _MERGE_RTOL = 1e-10
 # U may reach beyond a face of the hull of the vertices by at most this, relative to the hull's width.
 _FACE_TOL = 1e-6
+# A vertex within _VERTEX_RTOL of U but outside it (rounding) moves toward the vertices' mean by at most this share of
+# the way until it satisfies every row exactly; one that needs more is refused.
+_PULL_MAX = 1e-6
 # Vertex enumeration solves one m x m system per m constraints; beyond this many it is refused.
 _MAX_SUBSETS = 2_000_000
 
@@ -27,8 +31,10 @@ class InputPolytope:
     The certified condition takes the maximum over ``vertices`` as the supremum over U, which holds
     only when ``vertices`` is U's vertex set: a point outside U would certify a barrier that no
     input in U satisfies.  So every polytope is checked when it is made (also one built directly):
-    each vertex satisfies every row within float rounding (relative 1e-12), and U reaches beyond no
-    face of the hull of the vertices (one LP per face), so the hull is U itself (no vertex lost).
+    each vertex satisfies every row within float rounding (relative 1e-12) and is then moved inside U
+    by the few ulps that rounding put it outside (every row holds exactly, in rational arithmetic),
+    and U reaches beyond no face of the hull of the vertices (one LP per face), so the hull is U
+    itself up to 1e-6 of its width (no vertex lost).
     ``A`` and ``b`` are stored with each row scaled by a power of two (exactly the same set).
     """
 
@@ -61,7 +67,7 @@ class InputPolytope:
             object.__setattr__(self, "lo", lo)
             object.__setattr__(self, "hi", hi)
         else:
-            _check_vertex_set(A, b, vertices)
+            object.__setattr__(self, "vertices", _check_vertex_set(A, b, vertices))
 
     @classmethod
     def box(cls, lo, hi) -> "InputPolytope":
@@ -233,14 +239,58 @@ def _merge_close(points: np.ndarray, worst: np.ndarray) -> np.ndarray:
     return points[reps]
 
 
-def _check_vertex_set(A: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> None:
-    """Refuse unless ``vertices`` is the vertex set of {A u <= b} (up to float rounding).
+def _exactly_inside(A: np.ndarray, b: np.ndarray, points: np.ndarray) -> np.ndarray:
+    """Whether each point (p, m) satisfies every row A u <= b exactly (the floats as real numbers).
+
+    Decided in extended precision with a bound of its rounding where that suffices, else in rational arithmetic.
+    """
+    m = A.shape[1]
+    A_ext, b_ext, P_ext = (v.astype(np.longdouble) for v in (A, b, points))
+    residual = P_ext @ A_ext.T - b_ext  # (p, k)
+    size = np.abs(P_ext) @ np.abs(A_ext).T + np.abs(b_ext)
+    err = (m + 4) * np.finfo(np.longdouble).eps * size + (m + 4) * np.finfo(np.longdouble).tiny
+    inside = np.all(residual + err <= 0, axis=1)
+    for j in np.flatnonzero(~inside & np.all(residual - err <= 0, axis=1)):  # too close to call in floats
+        u = [Fraction(float(v)) for v in points[j]]
+        inside[j] = all(sum((Fraction(float(a)) * ui for a, ui in zip(row, u)), Fraction(0)) <= Fraction(float(bi))
+                        for row, bi in zip(A, b))
+    return inside
+
+
+def _pull_inside(A: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """The vertices, each one outside some row (by rounding) moved toward the vertices' mean until inside U exactly.
+
+    A vertex a few ulps outside U makes the maximum over the vertices exceed the supremum over U; a vertex
+    just inside only drops a sliver of U, which claims less, never more.
+    """
+    inside = _exactly_inside(A, b, vertices)
+    if inside.all():
+        return vertices
+    center = vertices.mean(axis=0)
+    out = vertices.copy()
+    for j in np.flatnonzero(~inside):
+        t = 2.0**-60
+        while t <= _PULL_MAX:
+            candidate = vertices[j] + t * (center - vertices[j])
+            if _exactly_inside(A, b, candidate[None])[0]:
+                out[j] = candidate
+                break
+            t *= 2.0
+        else:
+            raise ValueError(f"input polytope: the vertex {vertices[j].tolist()} lies outside A u <= b and cannot be "
+                             "moved inside it within rounding (ill-conditioned)")
+    return out
+
+
+def _check_vertex_set(A: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> np.ndarray:
+    """Return ``vertices``, moved inside U where rounding left them outside; refuse unless they are the vertex set of
+    {A u <= b} (up to float rounding).
 
     Soundness: every vertex satisfies every row within 1e-12 of its own size (with the rows as unit
-    normals), so the maximum over the vertices never exceeds the supremum over U by more than
-    rounding.  Completeness: for every face n . u <= d of the hull of the vertices, one LP finds
-    max n . u over U; U lies in the hull (no vertex lost, U bounded) when none of them exceeds its
-    d by more than 1e-6 of the width of the hull.  The LPs run on a copy of U centered on the
+    normals), and then, moved toward the vertices' mean by at most 1e-6 of the way, exactly, so the
+    maximum over the vertices never exceeds the supremum over U.  Completeness: for every face
+    n . u <= d of the hull of the vertices, one LP finds max n . u over U; U lies in the hull (no
+    vertex lost, U bounded) when none of them exceeds its d by more than 1e-6 of the width of the hull.  The LPs run on a copy of U centered on the
     vertices' mean and scaled to unit width, so neither U's offset nor its size plays a part.
     """
     from scipy.optimize import linprog
@@ -259,6 +309,7 @@ def _check_vertex_set(A: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> Non
     if np.any(outside):
         v = vertices[int(np.flatnonzero(outside)[0])]
         raise ValueError(f"input polytope: the vertex {v.tolist()} lies outside A u <= b")
+    vertices = _pull_inside(A, b, vertices)
     center = vertices.mean(axis=0)
     width = float(np.max(np.ptp(vertices, axis=0)))
     if not width > 0:
@@ -292,3 +343,4 @@ def _check_vertex_set(A: np.ndarray, b: np.ndarray, vertices: np.ndarray) -> Non
                 "input polytope is ill-conditioned or misses a vertex: U reaches beyond a face of the hull of its "
                 "vertices (a vertex found only from nearly parallel constraints, or a very sharp or tiny face)"
             )
+    return vertices
