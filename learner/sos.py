@@ -19,7 +19,10 @@ S = {s_i(z) >= 0}:
   scale (no normalization needed; eps > 0 keeps b from the trivial b = 0).
 * objective: the mean of min(b, cap) over the points of a grid of S where the current b >= -band (a concave
   surrogate of the volume of {b >= 0}, blind to far points that would pull b up everywhere instead of
-  moving its zero level outward).
+  moving its zero level outward).  Where the grid holds fewer than ``least_points`` such points (in 6-D its
+  ~2000 points are 4 per axis, and a set near the equilibrium holds none), the points lie instead on rays
+  from the equilibrium just outside the current set, and the set's size is measured along the same rays
+  (``Rays``).
 
 The bilinear terms are fixed in turn (alternation): the multiplier step fixes b and maximizes eps (trace of the
 lambda_v Gram matrices = 1); the barrier step fixes lambda_v, sigma_0 and eps (at ``keep`` eps*) and maximizes
@@ -45,6 +48,7 @@ import casadi as ca
 import cvxpy as cp
 import numpy as np
 import scipy.linalg
+import scipy.special
 
 from learner.sos_program import LinPoly, Program, even_up, monomials
 from pcbf_verify.barrier import Alpha
@@ -77,7 +81,9 @@ class SOSConfig:
     band: float = 0.1  # the objective sees the points where the current b >= -band
     keep: float = 0.1  # the barrier step keeps this fraction of the multiplier step's eps (strictness)
     points: int = 2000  # objective points: a regular grid of S with about this many
-    tolerance: float = 1e-3  # growth (fraction of S's grid) over three rounds below which the alternation stops
+    least_points: int = 50  # ... where fewer of them see the set, rays from the equilibrium measure and grow it
+    rays: int = 512  # directions of those rays (``Rays``)
+    tolerance: float = 1e-3  # growth over three rounds below which the alternation stops (see ``synthesize``)
     solver: str = "CLARABEL"  # SCS is tried when it fails
 
     def __post_init__(self):
@@ -90,6 +96,9 @@ class SOSConfig:
             raise ValueError("SOS needs 0 <= inset < 0.5, gamma > 0, cap > 0, iterations >= 0")
         if self.solver not in ("CLARABEL", "SCS"):
             raise ValueError("the SOS solver is CLARABEL or SCS")
+        if not (isinstance(self.least_points, int) and self.least_points >= 1 and isinstance(self.rays, int)
+                and self.rays >= 16):
+            raise ValueError("SOS needs least_points >= 1 and at least 16 rays")
 
     def to_dict(self) -> dict:
         return asdict(self)
@@ -134,7 +143,9 @@ def _face(fmap: FeatureMap, i: int, lo: float, hi: float) -> Poly | None:
 def sos_data(system: ControlAffineSystem, inset: float) -> SOSData:
     """The system as polynomials, or InputError naming the operation that is not polynomial."""
     try:
-        trig = trig_states(system, [system.f, system.g])
+        # Every periodic state is an angle of the features, also one that f and g do not take sin or cos of:
+        # a polynomial in the plain angle is not 2 pi periodic, and the certifier refuses it.
+        trig = tuple(t or p for t, p in zip(trig_states(system, [system.f, system.g]), system.periodic))
         fmap = FeatureMap.for_system(system, trig)
         f = polynomial_form(system, system.f, fmap, "f")
         g = polynomial_form(system, system.g, fmap, "g")
@@ -292,11 +303,12 @@ def containment_scale(b: Poly, data: SOSData, deg: Degrees, solver: str) -> floa
 
 
 def barrier_step(mult: dict, data: SOSData, deg: Degrees, gamma: float, objective_z: np.ndarray, cap: float,
-                 band: float, keep: float, solver: str) -> tuple[Poly, dict]:
+                 keep: float, solver: str) -> tuple[Poly, dict]:
     """With lambda_v, sigma_0 fixed: b of degree ``deg.barrier`` maximizing mean min(b, cap) over the points.
 
-    (One step of the alternation: the fixed multipliers, the program's data and degrees, and the step's five
-    settings, each read once here; bundling them would only rename SOSConfig's fields.)
+    The points are ``objective_points_for``'s, near or inside the current set.  (One step of the alternation:
+    the fixed multipliers, the program's data and degrees, and the step's settings, each read once here;
+    bundling them would only rename SOSConfig's fields.)
     """
     nvar = data.fmap.count
     prog = Program(nvar, data.reduced)
@@ -313,9 +325,6 @@ def barrier_step(mult: dict, data: SOSData, deg: Degrees, gamma: float, objectiv
     basis = monomials(nvar, deg.barrier, data.reduced)
     coef = prog.blocks[b_block]
     phi = _at(objective_z, basis)
-    if mult.get("b") is not None:
-        # Only the points near or inside the current set: far ones would pull b up everywhere instead of growing it.
-        phi = phi[_at(objective_z, list(mult["b"])) @ np.array(list(mult["b"].values())) >= -band]
     values, figures = prog.solve(cp.Maximize(cp.sum(cp.minimum(phi @ coef, cap)) / len(phi)), solver)
     return b.value(values), figures
 
@@ -345,14 +354,110 @@ def _as_barrier(system, fmap: FeatureMap, b: Poly, gamma: float) -> PolynomialBa
     return PolynomialBarrier(system, fmap, exps, np.array(list(b.values()), dtype=np.float64), Alpha(gamma=gamma))
 
 
+def _safe_box(system: ControlAffineSystem) -> tuple[np.ndarray, np.ndarray]:
+    lo, hi = system.safe_set_bounds()
+    return np.maximum(lo, system.lo), np.minimum(hi, system.hi)
+
+
 def objective_points(system: ControlAffineSystem, data: SOSData, count: int) -> np.ndarray:
     """A grid of the safe box (cell centres, about ``count`` points), in features."""
-    lo, hi = system.safe_set_bounds()
-    lo, hi = np.maximum(lo, system.lo), np.minimum(hi, system.hi)
+    lo, hi = _safe_box(system)
     k = max(2, int(round(count ** (1 / system.n))))
     axes = [a + (np.arange(k) + 0.5) * (b - a) / k for a, b in zip(lo, hi)]
     x = np.stack([m.ravel() for m in np.meshgrid(*axes, indexing="ij")], axis=1)
     return data.fmap.numpy(x)
+
+
+def _value(b: Poly, points_z: np.ndarray) -> np.ndarray:
+    """b at feature points (N,)."""
+    return _at(points_z, list(b)) @ np.array(list(b.values()))
+
+
+class Rays:
+    """Rays from the equilibrium through the safe box: a size measure and objective points that see a small set.
+
+    A grid of about ``SOSConfig.points`` points has 4 points per axis in 6-D, none of them at the equilibrium,
+    so a set much smaller than the box holds none of them (the ninth session's planar quadrotor: the
+    objective's filter kept no point, and the fraction of S's grid stayed 0 in every round).  Along ``count``
+    directions d, uniform on the sphere in the box's half-widths (x = x_e + r diag(half) d), the set's radius
+    r(d) is the first zero of b (on ``steps`` radii to the box's face, refined by bisection), and
+
+        vol {b >= 0} / vol(box) = E_d[r(d)^n] vol(unit n-ball) / 2^n
+
+    exactly for a set star-shaped about x_e (the LQR start and its growth are; for another set it measures
+    the star-shaped part).  The objective points lie just outside the set along the same rays, where raising
+    b moves the zero level outward.
+    """
+
+    def __init__(self, system: ControlAffineSystem, data: SOSData, count: int, seed: int = 0, steps: int = 128):
+        lo, hi = _safe_box(system)
+        self.system, self.data, self.steps = system, data, steps
+        self.centre, self.half = data.equilibrium, (hi - lo) / 2
+        rng = np.random.default_rng(seed)
+        d = rng.normal(size=(count, system.n))
+        self.directions = d / np.linalg.norm(d, axis=1, keepdims=True)
+        # The radius at which each ray leaves the box (the equilibrium lies strictly inside it).
+        with np.errstate(divide="ignore"):
+            up = np.where(self.directions > 0, (hi - self.centre) / self.half / self.directions, np.inf)
+            down = np.where(self.directions < 0, (lo - self.centre) / self.half / self.directions, np.inf)
+        self.edge = np.minimum(up, down).min(axis=1)
+        self.ball = np.pi ** (system.n / 2) / scipy.special.gamma(system.n / 2 + 1) / 2 ** system.n
+
+    def states(self, radii: np.ndarray) -> np.ndarray:
+        """States x_e + r diag(half) d for radii (count,) or (count, k): (count * k, n)."""
+        radii = np.asarray(radii, dtype=float).reshape(len(self.directions), -1)
+        x = self.centre + radii[:, :, None] * (self.directions * self.half)[:, None, :]
+        return x.reshape(-1, self.system.n)
+
+    def radii(self, b: Poly) -> np.ndarray:
+        """r(d) per ray: 0 where b(x_e) < 0, the box's face where b >= 0 along the whole ray."""
+        fmap = self.data.fmap
+        if _value(b, fmap.numpy(self.centre[None, :]))[0] < 0:
+            return np.zeros(len(self.directions))
+        t = np.linspace(0.0, 1.0, self.steps + 1)[None, 1:] * self.edge[:, None]
+        vals = _value(b, fmap.numpy(self.states(t))).reshape(t.shape)
+        neg = vals < 0
+        first = np.where(neg.any(axis=1), neg.argmax(axis=1), -1)
+        lo = np.where(first > 0, t[np.arange(len(t)), np.maximum(first - 1, 0)], 0.0)
+        hi = np.where(first >= 0, t[np.arange(len(t)), np.maximum(first, 0)], self.edge)
+        for _ in range(30):
+            mid = 0.5 * (lo + hi)
+            inside = _value(b, fmap.numpy(self.states(mid))) >= 0
+            lo, hi = np.where(inside & (first >= 0), mid, lo), np.where(~inside & (first >= 0), mid, hi)
+        return np.where(first >= 0, lo, self.edge)
+
+    def fraction(self, b: Poly) -> float:
+        """The estimate of vol {b >= 0} / vol(safe box) above."""
+        return float(np.mean(self.radii(b) ** self.system.n) * self.ball)
+
+    def points(self, b: Poly, factors=(1.05, 1.15, 1.3, 1.5)) -> np.ndarray:
+        """Feature points at ``factors`` times each ray's radius, those still inside the box (factors > 1: outside)."""
+        r = self.radii(b)
+        radii = r[:, None] * np.asarray(factors)[None, :]
+        keep = (radii < self.edge[:, None]).ravel() & (np.repeat(r, len(factors)) > 0)
+        return self.data.fmap.numpy(self.states(radii)[keep])
+
+
+def objective_points_for(b: Poly, grid_z: np.ndarray, rays: Rays, band: float, least: int) -> tuple[np.ndarray, str]:
+    """The barrier step's points for the current b: the grid's points with b >= -band (far ones would pull b up
+    everywhere instead of growing the set), or, where fewer than ``least`` of them are left (a set the grid
+    cannot resolve), the rays' points just outside the set; and which of the two ("grid" or "rays")."""
+    near = grid_z[_value(b, grid_z) >= -band]
+    if len(near) >= least:
+        return near, "grid"
+    ray_z = rays.points(b)
+    if len(ray_z) == 0:  # the set fills the box along every ray: no point outside it to push at
+        return (near if len(near) else grid_z), "grid"
+    return np.concatenate([near, ray_z]), "rays"
+
+
+def set_size(b: Poly, grid_z: np.ndarray, rays: Rays, least: int) -> tuple[float, bool, float, float]:
+    """(size, whether it is the grid's, grid fraction, ray fraction): the share of the safe box in {b >= 0},
+    from the grid where at least ``least`` of its points lie in the set, else from the rays (``Rays``)."""
+    grid = float(np.mean(_value(b, grid_z) >= 0))
+    ray = rays.fraction(b)
+    on_grid = grid * len(grid_z) >= least
+    return (grid if on_grid else ray), on_grid, grid, ray
 
 
 def _start(system, data, deg, gamma, solver) -> tuple[Poly, dict, dict]:
@@ -384,16 +489,18 @@ def synthesize(system: ControlAffineSystem, config: SOSConfig | None = None, say
     data = sos_data(system, config.inset)
     deg = Degrees.of(data, config.degree, config.multiplier_degree)
     points = objective_points(system, data, config.points)
+    rays = Rays(system, data, config.rays)
     b, mult, figures = _start(system, data, deg, config.gamma, config.solver)
     solver_seconds = figures["solve_seconds"]
     sizes = {k: figures[k] for k in ("psd_blocks", "largest_block", "scalar_unknowns", "equalities")}
-    history: dict = {"objective": [], "eps": [], "fraction_of_S": [], "seconds": []}
+    history: dict = {"objective": [], "eps": [], "fraction_of_S": [], "fraction_grid": [], "fraction_rays": [],
+                     "points_from": [], "seconds": []}
     iterates = [b]
     best = None
     for it in range(config.iterations):
         try:
-            b_new, fig_b = barrier_step(mult, data, deg, config.gamma, points, config.cap, config.band,
-                                         config.keep, config.solver)
+            near, source = objective_points_for(b, points, rays, config.band, config.least_points)
+            b_new, fig_b = barrier_step(mult, data, deg, config.gamma, near, config.cap, config.keep, config.solver)
             mult_new, fig_m = multiplier_step(b_new, data, deg, config.gamma, config.solver)
         except RuntimeError as exc:
             if say is not None:
@@ -404,20 +511,26 @@ def synthesize(system: ControlAffineSystem, config: SOSConfig | None = None, say
             sizes[key] = max(sizes[key], fig_b[key], fig_m[key])
         if mult_new["eps"] <= 1e-9:
             break
-        vals = _at(points, list(b_new)) @ np.array(list(b_new.values()))
-        objective = float(np.mean(np.minimum(vals, config.cap)))
+        objective = float(np.mean(np.minimum(_value(b_new, near), config.cap)))
+        size, on_grid, grid, ray = set_size(b_new, points, rays, config.least_points)
         history["objective"].append(objective)
         history["eps"].append(mult_new["eps"])
-        history["fraction_of_S"].append(float(np.mean(vals >= 0)))
+        history["fraction_of_S"].append(size)
+        history["fraction_grid"].append(grid)
+        history["fraction_rays"].append(ray)
+        history["points_from"].append(source)
         history["seconds"].append(time.perf_counter() - t0)
         if say is not None:
-            say(f"sos round {it + 1} ({fig_b['solver']} {fig_b['solve_seconds']:.2f} s, {fig_m['solve_seconds']:.2f} s): objective {objective:.5f}, eps {mult_new['eps']:.3g}, "
-                f"{100 * history['fraction_of_S'][-1]:.1f}% of S's grid in {{b >= 0}}")
+            say(f"sos round {it + 1} ({fig_b['solver']} {fig_b['solve_seconds']:.2f} s, {fig_m['solve_seconds']:.2f} s): objective {objective:.5f} "
+                f"on {len(near)} {source} points, eps {mult_new['eps']:.3g}, {{b >= 0}} holds {100 * grid:.1f}% of S's grid, "
+                f"{100 * ray:.3g}% of the safe box along {len(rays.directions)} rays")
         b, mult, best = b_new, mult_new, objective
         iterates.append(b)
         frac = history["fraction_of_S"]
-        if len(frac) > 3 and frac[-1] - frac[-4] < config.tolerance:
-            break  # the set grew by less than ``tolerance`` of S's grid in three rounds
+        # Grown by less than ``tolerance`` in three rounds: of the box on the grid (two of its points), else
+        # relative to the set's size (the rays' estimate is continuous, and a 6-D set is a tiny share of the box).
+        if len(frac) > 3 and frac[-1] - frac[-4] < config.tolerance * (1.0 if on_grid else frac[-4]):
+            break
     if best is None and config.iterations > 0:
         raise SynthesisError(f"the SOS barrier step failed from the start on '{system.name}'")
     # The surrogate objective can still rise while the set shrinks: the round with the largest set is the result.

@@ -170,7 +170,7 @@ def _run_sos(args, system, output: Path) -> int:
     frac = result.synthesis.history["fraction_of_S"]
     print(f"pcbf-train: {system.name} sos degree {config.degree}: {fig['rounds']} alternation rounds in "
           f"{result.seconds:.1f} s (solver {fig['solver_seconds']:.1f} s, largest Gram block {fig['largest_block']}), "
-          f"{{b >= 0}} holds {100 * (frac[fig['best_round'] - 1] if frac else 0.0):.1f}% of S's grid -> {output} (not certified: "
+          f"{{b >= 0}} holds {100 * (frac[fig['best_round'] - 1] if frac else 0.0):.3g}% of S's box -> {output} (not certified: "
           "run pcbf-certify)", flush=True)
     return 0
 
