@@ -126,11 +126,27 @@ def polynomial_payload(barrier: PolynomialBarrier, training: dict, history: dict
 
 
 def save_model(path, barrier: Barrier, training: dict, history: dict, extra: dict | None = None) -> None:
-    """Write a neural or a polynomial barrier's model file (atomically)."""
+    """Write a neural or a polynomial barrier's model file (atomically).
+
+    A network the loader would refuse (non-finite weights: training diverged; more layers or
+    parameters than the limits) is not written: InputError with one line, and any earlier file stays.
+    """
     if barrier.kind == "polynomial":
         payload = polynomial_payload(barrier, training, history, extra)
+        if not bool(torch.isfinite(payload["polynomial"]["coefficients"]).all()):
+            raise InputError(f"{path}: not written: the polynomial's coefficients are not finite")
     else:
         payload = model_payload(barrier, training, history, extra)
+        hidden, state = payload["architecture"]["hidden"], payload["state_dict"]
+        parameters = sum(t.numel() for t in state.values())
+        if len(hidden) > MAX_LAYERS or max(hidden, default=0) > MAX_WIDTH or parameters > MAX_PARAMETERS:
+            raise InputError(f"{path}: not written: a network of {len(hidden)} hidden layers (widest {max(hidden)}) and "
+                             f"{parameters} parameters exceeds the model file's limits ({MAX_LAYERS} layers of at most "
+                             f"{MAX_WIDTH}, {MAX_PARAMETERS} parameters)")
+        bad = next((k for k, t in state.items() if not bool(torch.isfinite(t).all())), None)
+        if bad is not None:
+            raise InputError(f"{path}: not written: the network's weights ({bad}) are not finite: training diverged "
+                             "(try a smaller --lr, or check that f, g and h are finite and scaled alike on X)")
     atomic_write_bytes(Path(path), lambda handle: torch.save(payload, handle))
 
 

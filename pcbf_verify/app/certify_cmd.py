@@ -20,13 +20,12 @@ from typing import Any
 from certify import run as certify_run  # a module reference: tests stand in for certify_barrier
 from certify.certificate import dumps_certificate
 from certify.ci_summary import append_summary, check_summary_path
-from certify.cluster import open_session
 from certify.distributed import cluster_checks
 from certify.loop_record import loop_summary, training_events
 from certify.report import check_out_dir, report_certificate, write_report
 from certify.run import Certification, CertifyOptions
 from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for
-from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
+from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_session, cluster_spec
 from pcbf_verify.app.common import (
     ArgumentParser,
     add_kernel_arguments,
@@ -63,6 +62,13 @@ Progress bars go to stderr, off when stderr is not a terminal or CI is set.
 """
 
 
+# Budgets past these are typing mistakes, not runs: they would exhaust memory (the grid's points are held at once)
+# or run for days (1e9 samples is 100 times the committed quadrotor report's), and end in a traceback or a hang.
+MAX_GRID = 10_000
+MAX_STARTS = 1_000_000
+MAX_SAMPLES = 1_000_000_000
+
+
 def certify_parser() -> ArgumentParser:
     """Return the argument parser of pcbf-certify."""
     p = ArgumentParser(
@@ -75,18 +81,20 @@ def certify_parser() -> ArgumentParser:
     p.add_argument("model", metavar="MODEL", help="model file written by pcbf-train (model.pt)")
     p.add_argument("--out", metavar="DIR", help="report folder (default: <model stem>-report beside the model)")
     p.add_argument("--margin", type=float_in(0.0), default=None, help="required margin m >= 0 (default 0; -0 reads as 0)")
-    p.add_argument("--grid", type=int_at_least(2), default=None,
-                   help="dense grid points per axis in 2-D (default 1000)")
-    p.add_argument("--starts", type=int_at_least(0), default=None, help="IPOPT multi-starts (default 100)")
+    p.add_argument("--grid", type=int_at_least(2, MAX_GRID), default=None,
+                   help=f"dense grid points per axis in 2-D (default 1000, at most {MAX_GRID}: GRID^2 points are held "
+                   "in memory at once)")
+    p.add_argument("--starts", type=int_at_least(0, MAX_STARTS), default=None,
+                   help=f"IPOPT multi-starts (default 100, at most {MAX_STARTS})")
     p.add_argument("--proof-boxes", type=int_at_least(1), default=None,
                    help="box budget of the interval proof (default 2000000)")
     p.add_argument("--proof-seconds", type=float_in(0.0, strict=True), default=None,
                    help="time budget of the interval proof in seconds (default 60)")
     p.add_argument("--accept", choices=["statistical"], default=None,
                    help="accept a statistical certificate when no sound proof is reached (exit 0, level statistical)")
-    p.add_argument("--samples", type=int_at_least(1), default=None,  # the floor (1000) is checked with the options
+    p.add_argument("--samples", type=int_at_least(1, MAX_SAMPLES), default=None,  # the floor (1000): with the options
                    help="samples N of C for the statistical check (default 100000, or what --epsilon needs; at least "
-                   "1000: fewer give a bound ln(1/beta)/N that says nothing)")
+                   f"1000: fewer give a bound ln(1/beta)/N that says nothing; at most {MAX_SAMPLES})")
     p.add_argument("--beta", type=float_in(0.0, strict=True), default=None,
                    help="confidence parameter of the statistical bound, 0 < beta < 1 (default 1e-6)")
     p.add_argument("--epsilon", metavar="E", type=float_in(0.0, strict=True), default=None,
@@ -149,6 +157,9 @@ def certify_options(args: argparse.Namespace):
         if args.samples is not None and args.samples < need:
             raise InputError(f"--samples {args.samples} gives eps = ln(1/beta)/N = {pac_epsilon(args.samples, beta):.4g} "
                              f"> --epsilon {args.epsilon:g} at beta {beta:g}: at least {need} samples are needed")
+        if need > MAX_SAMPLES:
+            raise InputError(f"--epsilon {args.epsilon:g} at beta {beta:g} needs N = {need:.3g} samples, more than the "
+                             f"{MAX_SAMPLES} this command draws: ask for a larger --epsilon")
         kwargs["epsilon"] = args.epsilon
         kwargs["statistical_samples"] = args.samples if args.samples is not None else max(need, MIN_SAMPLES)
     options = CertifyOptions(**kwargs)
@@ -245,10 +256,22 @@ def _certify(argv: list[str] | None) -> int:
         return int(exc.code or 0)
     model_path = Path(args.model)
     # Everything that can be checked before the long run is checked first: no work is wasted on a bad flag.
-    out_dir = Path(args.out) if args.out else default_out_dir(model_path)
+    for flag, value in (("MODEL", args.model), ("--out", args.out), ("--kernel-cache", args.kernel_cache)):
+        if value is not None and not value.strip():  # an unset shell variable: never "the default" or the cwd
+            raise InputError(f"{flag} is an empty path")
+    if not model_path.name or model_path.name == "..":
+        raise InputError(f"{model_path}: not a model file (a folder); give the path of the model file")
+    out_dir = Path(args.out) if args.out is not None else default_out_dir(model_path)
     check_out_dir(out_dir)
     if args.summary is not None:
         check_summary_path(args.summary)
+        # Appending Markdown to the model file changes the bytes its sha256 names; inside the report
+        # folder it would be replaced by the report, or corrupt the certificate the report just wrote.
+        summary = Path(args.summary).resolve()
+        if summary == model_path.resolve():
+            raise InputError(f"--summary {args.summary}: is the model file; choose a file of its own")
+        if summary.is_relative_to(out_dir.resolve()):
+            raise InputError(f"--summary {args.summary}: is inside the report folder {out_dir}; choose a file outside it")
     invocation = {"argv": ["pcbf-certify", *(sys.argv[1:] if argv is None else argv)]}
 
     with warnings.catch_warnings():
@@ -270,7 +293,7 @@ def _certify(argv: list[str] | None) -> int:
     spec = cluster_spec(args)  # a malformed address or --workers 0 fails here, before the long run
     progress = Progress(show_progress(args.quiet))
     try:
-        with open_session(spec) as session:  # an unreachable scheduler is one line and exit 2
+        with cluster_session(spec) as session:  # an unreachable scheduler is one line and exit 2
             checks = cluster_checks(session, nlp_starts=options.starts)
             certification = certify_run.certify_barrier(loaded.barrier, options, model_info=info, progress=progress,
                                                         checks_used=checks)

@@ -8,18 +8,26 @@ exit 2; an unreachable scheduler is one line and exit 2 after certify.cluster.CO
 from __future__ import annotations
 
 import argparse
+import contextlib
+import os
+from collections.abc import Iterator
 
-from certify.cluster import CONNECT_SECONDS, ClusterSpec
-from pcbf_verify.app.common import int_at_least
+from certify.cluster import CONNECT_SECONDS, ClusterSpec, Session, open_session
+from pcbf_verify.app.common import int_at_least, one_line
+from pcbf_verify.errors import InputError
+
+# A local cluster is processes on this machine: far more of them than cores only waits (and each takes memory);
+# 100000 of them would take the machine down before the first task.
+MAX_LOCAL_WORKERS = max(8, 4 * (os.cpu_count() or 1))
 
 
 def add_cluster_arguments(p: argparse.ArgumentParser, what: str) -> None:
     """Add --workers and --scheduler to a parser; ``what`` names the work that runs on the cluster."""
     group = p.add_mutually_exclusive_group()
-    group.add_argument("--workers", metavar="N", type=int_at_least(1), default=None,
-                       help=f"run {what} as Dask tasks on a local cluster of N worker processes (needs the dask "
-                       "extra; default: everything in-process, Dask not imported). The verdict and every count do "
-                       "not depend on N")
+    group.add_argument("--workers", metavar="N", type=int_at_least(1, MAX_LOCAL_WORKERS), default=None,
+                       help=f"run {what} as Dask tasks on a local cluster of N worker processes, at most "
+                       f"{MAX_LOCAL_WORKERS} here (4 per core; needs the dask extra; default: everything in-process, "
+                       "Dask not imported). The verdict and every count do not depend on N")
     group.add_argument("--scheduler", metavar="ADDRESS", default=None,
                        help=f"run {what} on an existing Dask scheduler, e.g. tcp://10.0.0.5:8786 (started with "
                        "`dask scheduler`, workers with `dask worker ADDRESS` in this environment; Slurm/PBS: "
@@ -33,3 +41,25 @@ def cluster_spec(args: argparse.Namespace) -> ClusterSpec | None:
     spec = ClusterSpec(workers=args.workers, scheduler=args.scheduler)
     spec.validate()
     return spec
+
+
+@contextlib.contextmanager
+def cluster_session(spec: ClusterSpec | None) -> Iterator[Session | None]:
+    """certify.cluster.open_session, where a scheduler that answers but cannot be used is one line and exit 2.
+
+    Something else listening on the port (a web server: Dask reads its reply as a frame of exabytes and
+    raises MemoryError), or tls:// without a TLS configuration (TypeError), fails inside distributed's
+    handshake, not with the OSError open_session maps; the work inside the session is not guarded here.
+    """
+    with contextlib.ExitStack() as stack:
+        try:
+            session = stack.enter_context(open_session(spec))
+        except InputError:
+            raise
+        except Exception as exc:  # noqa: BLE001 - the connection only: any failure is the address's
+            if spec is None or spec.scheduler is None:
+                raise
+            raise InputError(f"cannot use the Dask scheduler at {spec.scheduler}: the handshake failed "
+                             f"({one_line(f'{type(exc).__name__}: {exc}')[:160]}); is a Dask scheduler listening "
+                             "there, with this protocol?") from None
+        yield session

@@ -6,7 +6,9 @@ import argparse
 import math
 import os
 import sys
+import tempfile
 import traceback
+from pathlib import Path
 from typing import Callable
 
 from pcbf_verify.errors import InputError
@@ -54,8 +56,8 @@ class ArgumentParser(argparse.ArgumentParser):
         raise InputError(f"{message} (see --help)")
 
 
-def int_at_least(low: int):
-    """Return an argparse type: an integer >= low."""
+def int_at_least(low: int, high: int | None = None):
+    """Return an argparse type: an integer >= low (and <= high: a budget past it only exhausts memory or time)."""
 
     def parse(text: str) -> int:
         try:
@@ -64,9 +66,36 @@ def int_at_least(low: int):
             raise argparse.ArgumentTypeError(f"must be an integer, got {text!r}") from None
         if value < low:
             raise argparse.ArgumentTypeError(f"must be at least {low}, got {value}")
+        if high is not None and value > high:
+            raise argparse.ArgumentTypeError(f"must be at most {high}, got {text if len(text) <= 30 else text[:30] + '...'}")
         return value
 
     return parse
+
+
+def check_output_file(path: Path) -> Path:
+    """Return ``path`` if a file can be written there (before the long run), else raise InputError with one line.
+
+    The file is written through a temporary name and renamed, and missing folders are created: so the
+    nearest existing folder above it must be a folder we may write in.
+    """
+    path = Path(path)
+    if path.exists() and not path.is_file():
+        raise InputError(f"{path}: exists and is not a regular file")
+    parent = path.absolute().parent
+    existing = next((a for a in [parent, *parent.parents] if a.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise InputError(f"{existing}: is not a folder, so {path} cannot be written")
+    if existing is not None and not os.access(existing, os.W_OK):
+        raise InputError(f"{existing}: no permission to write {path} there")
+    if existing == parent:  # the folder is there: try it (a read-only mount, /proc, or root on a foreign file system)
+        try:
+            fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
+            os.close(fd)
+            os.unlink(probe)
+        except OSError as exc:
+            raise InputError(f"cannot write {path}: {exc.strerror or exc}") from None
+    return path
 
 
 def float_in(low: float, strict: bool = False):
@@ -103,6 +132,8 @@ def kernel_from_args(args: argparse.Namespace, system, prog: str, quiet: bool = 
     """Return the KernelChoice the kernel flags ask for (HJ: from the cache, or solved now with a line saying so)."""
     if args.kernel != "hj" and (args.kernel_grid is not None or args.kernel_cache is not None):
         raise InputError("--kernel-grid and --kernel-cache only apply with --kernel hj")
+    if args.kernel_cache is not None and not args.kernel_cache.strip():
+        raise InputError("--kernel-cache is an empty path")  # an unset shell variable, not the current folder
 
     def say(line: str) -> None:
         if not quiet:

@@ -225,7 +225,10 @@ def _save(run: _LoopRun, checked_state: dict) -> None:
         "loop": _loop_state(run),
         "current_state_dict": {k: v.detach().clone() for k, v in trainer.barrier.mlp.state_dict().items()},
     }
-    save_model(run.output, barrier, training, trainer.history.to_dict(), extra=extra)
+    try:
+        save_model(run.output, barrier, training, trainer.history.to_dict(), extra=extra)
+    except OSError as exc:  # e.g. the disk filled up between rounds: one line, the last file written stays whole
+        raise InputError(f"cannot write the model file {run.output}: {exc.strerror or exc}") from None
 
 
 def _say(verbose: bool, text: str) -> None:

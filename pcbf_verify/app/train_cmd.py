@@ -7,19 +7,27 @@ import functools
 import time
 from pathlib import Path
 
+import numpy as np
 import torch
 
-from certify.cluster import open_session
 from certify.distributed import cluster_checks
 from learner.rate import default_gamma
+from learner.sampling import sample_safe_set
 from learner.sos import SOSConfig, SynthesisError
 from learner.train import TrainConfig, Trainer
-from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
-from pcbf_verify.app.common import ArgumentParser, add_kernel_arguments, int_at_least, kernel_from_args, run_guarded
+from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_session, cluster_spec
+from pcbf_verify.app.common import (
+    ArgumentParser,
+    add_kernel_arguments,
+    check_output_file,
+    int_at_least,
+    kernel_from_args,
+    run_guarded,
+)
 from pcbf_verify.app.loop import LoopConfig, round_checks, run_loop
 from pcbf_verify.app.progress import make_progress
 from pcbf_verify.app.sos_loop import run_sos
-from pcbf_verify.checkpoint import save_model
+from pcbf_verify.checkpoint import MAX_LAYERS, MAX_PARAMETERS, MAX_WIDTH, save_model
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems import CATALOG, get_system
 
@@ -55,6 +63,7 @@ def _finite_float(text: str) -> float:
     return 0.0 if value == 0 else value  # -0 is 0: no "-0" in the model file, its training record or a report
 
 
+MAX_TRAIN_SAMPLES = 1_000_000  # samples per step: 500x the default; far more only exhausts memory
 SEED_MAX = (1 << 64) - 1  # torch.manual_seed takes 64 bits; a larger seed would fail deep inside training
 
 
@@ -73,9 +82,25 @@ def _hidden(text: str) -> tuple[int, ...]:
         widths = tuple(int(w) for w in text.split(","))
     except ValueError:
         raise argparse.ArgumentTypeError(f"--hidden takes widths like 32,32, got {text!r}") from None
-    if not widths or any(w <= 0 or w > 4096 for w in widths):
-        raise argparse.ArgumentTypeError("--hidden widths must be in 1..4096")
+    if not widths or any(w <= 0 or w > MAX_WIDTH for w in widths):
+        raise argparse.ArgumentTypeError(f"--hidden widths must be in 1..{MAX_WIDTH}")
+    if len(widths) > MAX_LAYERS:  # the model file's limit: a longer network would be trained, then refused by the loader
+        raise argparse.ArgumentTypeError(f"--hidden takes at most {MAX_LAYERS} layers, got {len(widths)}")
     return widths
+
+
+def _nonnegative_float(text: str) -> float:
+    value = _finite_float(text)
+    if value < 0:  # a negative weight or band turns the loss it scales around: never what training means
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def _positive_float(text: str) -> float:
+    value = _finite_float(text)
+    if value <= 0:
+        raise argparse.ArgumentTypeError(f"expected a finite number > 0, got {text!r}")
+    return value
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -107,7 +132,8 @@ def build_parser():
     p.add_argument("--iterations", type=_positive_int, default=d.iterations)
     p.add_argument("--init-iterations", type=_nonnegative_int, default=d.init_iterations)
     p.add_argument("--final-iterations", type=_nonnegative_int, default=d.final_iterations)
-    p.add_argument("--samples", type=_positive_int, default=d.samples)
+    p.add_argument("--samples", type=int_at_least(1, MAX_TRAIN_SAMPLES), default=d.samples,
+                   help=f"samples of S per step (at most {MAX_TRAIN_SAMPLES})")
     p.add_argument("--hidden", type=_hidden, default=d.hidden)
     p.add_argument("--activation", choices=["tanh", "softplus", "silu"], default=d.activation)
     p.add_argument("--gamma", type=_gamma, default=d.gamma,
@@ -120,15 +146,15 @@ def build_parser():
     p.add_argument("--init-scale", type=_finite_float, default=d.init_scale, help="first-layer weights x this at initialization")
     p.add_argument("--eps-cap", type=_cap, default=d.eps_cap,
                    help="eps_ub grows at most to this times its first value ('none': unbounded)")
-    p.add_argument("--lambda-feas", type=_finite_float, default=d.lambda_feas)
-    p.add_argument("--lambda-vol", type=_finite_float, default=d.lambda_vol)
+    p.add_argument("--lambda-feas", type=_nonnegative_float, default=d.lambda_feas)
+    p.add_argument("--lambda-vol", type=_nonnegative_float, default=d.lambda_vol)
     p.add_argument("--input-homotopy", type=_finite_float, default=d.input_homotopy,
                    help="training sees U scaled by this about its centre at first, falling to 1 over the first half (1: off)")
     p.add_argument("--beta", type=_finite_float, default=d.beta)
     p.add_argument("--eps-lb", type=_finite_float, default=d.eps_lb)
-    p.add_argument("--eps-ub", type=_finite_float, default=d.eps_ub)
+    p.add_argument("--eps-ub", type=_nonnegative_float, default=d.eps_ub)
     p.add_argument("--rounds", type=_nonnegative_int, default=0, help="learn-verify rounds (0: train only)")
-    p.add_argument("--loop-seconds", type=_finite_float, default=None, help="time budget of the loop")
+    p.add_argument("--loop-seconds", type=_positive_float, default=None, help="time budget of the loop (with --rounds)")
     p.add_argument("--resume", action="store_true", help="continue the loop from the model file's last saved round")
     add_kernel_arguments(p)  # the loop's per-round coverage (--rounds)
     # Only the loop's checks are coarse tasks: training is one sequence of small gradient steps (no task to hand out).
@@ -228,26 +254,53 @@ def _config_from_args(args):
         raise InputError(str(exc)) from None
 
 
+def _check_network(system, config) -> None:
+    """Refuse, before training, a network the model file cannot hold, or a safe set with no sample to train on."""
+    in_features = sum(2 if p else 1 for p in system.periodic)  # as NeuralBarrier: sin and cos of a periodic state
+    sizes = [in_features, *config.hidden, 1]
+    parameters = sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
+    if parameters > MAX_PARAMETERS:
+        raise InputError(f"--hidden {','.join(map(str, config.hidden))} gives {parameters} parameters for "
+                         f"'{system.name}'; a model file holds at most {MAX_PARAMETERS}")
+    # Training samples S = {h >= 0} by rejection from its box and cannot start without a sample: the same draws
+    # as the trainer's pool (learner.sampling.SafeSetPool raises a ValueError, a traceback, after them).
+    if len(sample_safe_set(system, config.pool_size, np.random.default_rng(config.seed))) == 0:
+        lo, hi = system.safe_set_bounds()
+        raise InputError(f"system '{system.reference}': no sample of S = {{h >= 0}} found in the trainer's budget of "
+                         f"uniform draws from the box {np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}: "
+                         "{h >= 0} is empty, or a tiny part of that box (give the system a safe_box around S)")
+
+
 def run(argv=None) -> int:
 
     args = build_parser().parse_args(argv)
     config = None if args.method == "sos" else _config_from_args(args)
+    names = [key for key, _ in args.param]
+    twice = sorted({key for key in names if names.count(key) > 1})
+    if twice:
+        raise InputError(f"--param {twice[0]} is given more than once")
+    if args.rounds == 0 and not args.resume and args.loop_seconds is not None:
+        raise InputError("--loop-seconds is the learn-verify loop's budget: add --rounds N")
     _limit_torch_threads()
     system = get_system(args.system, dict(args.param))
     output = Path(args.output)
     if output.exists() and output.is_dir():
         raise InputError(f"{output}: is a directory")
+    check_output_file(output)  # a folder that cannot hold the model file fails now, not after the training
     spec = cluster_spec(args)  # --workers 0, both flags or a malformed address: one line, before any training
     if args.method == "sos":
         if spec is not None:
             raise InputError("--workers and --scheduler apply to the neural learn-verify loop, not to --method sos "
                              "(its synthesis is one convex program)")
+        if args.rounds == 0 and (args.kernel is not None or args.kernel_grid is not None or args.kernel_cache is not None):
+            raise InputError("--kernel, --kernel-grid and --kernel-cache apply to the learn-verify loop: add --rounds N")
         return _run_sos(args, system, output)
+    _check_network(system, config)
     if args.rounds > 0 or args.resume:
 
         loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds)
         kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet)
-        with open_session(spec) as session:  # None without --workers/--scheduler: the checks run here
+        with cluster_session(spec) as session:  # None without --workers/--scheduler: the checks run here
             checks = functools.partial(round_checks, kernel=kernel, run=cluster_checks(session))
             result = run_loop(system, config, loop, output, resume=args.resume, verbose=not args.quiet, kernel=kernel,
                               checks=checks)
@@ -270,7 +323,10 @@ def run(argv=None) -> int:
     seconds = time.perf_counter() - start
     history = trainer.history.to_dict()
     training = {**config.to_dict(), "seconds": seconds, "system": system.reference, "adapted": trainer.adapted()}
-    save_model(output, trainer.barrier, training, history, extra={"hard_set": trainer.hard_x})
+    try:
+        save_model(output, trainer.barrier, training, history, extra={"hard_set": trainer.hard_x})
+    except OSError as exc:
+        raise InputError(f"cannot write the model file {output}: {exc.strerror or exc}") from None
     frac = history["volume_fraction"][-1] if history["volume_fraction"] else float("nan")
     print(
         f"pcbf-train: {system.name} {config.method}/{config.sampling} seed {config.seed}: "

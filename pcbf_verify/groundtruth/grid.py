@@ -236,6 +236,9 @@ def grid_domain(system: ControlAffineSystem, margin: float = DEFAULT_MARGIN) -> 
     return lo, hi
 
 
+MAX_GRID_NODES = 10_000_000  # 3162 per axis in 2-D, 215 in 3-D: far above the defaults (241^2, 61^3)
+
+
 def check_resolution(system: ControlAffineSystem, resolution) -> tuple[int, ...]:
     if isinstance(resolution, (int, np.integer)):
         resolution = (int(resolution),) * system.n
@@ -247,6 +250,9 @@ def check_resolution(system: ControlAffineSystem, resolution) -> tuple[int, ...]
         raise InputError(f"resolution needs {system.n} entries (one per state of '{system.name}'), got {len(res)}")
     if any(r < 8 for r in res):
         raise InputError(f"resolution {res} is too coarse: at least 8 nodes per axis")
+    if math.prod(res) > MAX_GRID_NODES:
+        raise InputError(f"resolution {'x'.join(map(str, res))} has {math.prod(res):.3g} nodes, more than the "
+                         f"{MAX_GRID_NODES:.0e} a kernel grid holds (each is several float64 arrays in memory)")
     return res
 
 

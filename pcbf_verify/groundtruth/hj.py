@@ -336,6 +336,7 @@ def hj_ground_truth(
             f"computing the viability kernel of '{system.name}' by HJ reachability on a {'x'.join(map(str, res))} grid "
             f"(not in the cache{where}; this takes a while)"
         )
+    _check_steps(system, st, lo, hi, res, periodic)  # before the solve: hj's steps cannot be interrupted
     jax.config.update("jax_enable_x64", True)  # ground truth in float64; hj's grids inherit the dtype
     axes = grid_axes(lo, hi, res, periodic)
     l_closed = _target_values(system, st.target, axes, lo, hi, res, periodic)
@@ -377,6 +378,32 @@ def hj_ground_truth(
     if cache_path is not None:
         _write_cache(cache_path, gt)
     return gt
+
+
+MAX_HJ_STEPS = 10_000_000  # CFL steps over the horizon, estimated: the catalog's solves need under 10^5
+
+
+def _check_steps(system, st: HJSettings, lo, hi, res, periodic) -> None:
+    """Refuse a solve whose time steps would never end: hj-reachability steps at the CFL limit, so a huge
+    disturbance (or dynamics that are huge or not finite on the grid) means ~1/dt steps inside one call that
+    cannot be interrupted (measured: --disturbance 1e308 ran for 15 minutes without returning).
+
+    The estimate is the horizon times max over nodes of sum_i (|f_i| + sum_j |g_ij| max|u_j| + D_i) / dx_i,
+    on at most 33 nodes per axis (an estimate of the steps, never a bound used by the solve).
+    """
+    coarse = tuple(np.linspace(a, b, min(int(r), 33)) for a, b, r in zip(lo, hi, res))
+    values = system.evaluate(mesh_points(coarse))
+    u_max = np.maximum(np.abs(np.asarray(system.inputs.lo, dtype=float)), np.abs(np.asarray(system.inputs.hi, dtype=float)))
+    disturbance = np.zeros(system.n) if st.disturbance is None else np.asarray(st.disturbance, dtype=float)
+    speed = np.abs(values["f"]) + np.abs(values["g"]) @ u_max + disturbance
+    dx = (np.asarray(hi) - np.asarray(lo)) / np.array([r if p else r - 1 for r, p in zip(res, periodic)], dtype=float)
+    with np.errstate(over="ignore", invalid="ignore"):
+        steps = float(np.max(np.sum(speed / dx, axis=1))) * float(st.time_horizon)
+    if not math.isfinite(steps) or steps > MAX_HJ_STEPS:
+        d = "" if st.disturbance is None else f" with the disturbance bound {list(st.disturbance)}"
+        raise InputError(f"HJ kernel of '{system.name}'{d} on {'x'.join(map(str, res))} nodes would take about "
+                         f"{steps:.3g} time steps (more than {MAX_HJ_STEPS:.0e}: the speeds |f + g u + d| are "
+                         "huge or not finite on the grid); use a smaller disturbance or a coarser grid")
 
 
 def _solve(system, st: HJSettings, l_open: np.ndarray, lo, hi, res, periodic, show: bool):

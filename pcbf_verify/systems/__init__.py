@@ -6,6 +6,8 @@ import importlib
 import inspect
 import re
 
+import numpy as np
+
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope, box_constraints, soft_max, soft_min
 from pcbf_verify.systems.double_integrator import double_integrator
@@ -59,8 +61,9 @@ def get_system(reference: str, params: dict | None = None) -> ControlAffineSyste
             raise InputError(f"system reference '{reference}' must look like package.module:function")
         try:
             module = importlib.import_module(module_name)
-        except Exception as exc:  # an import can fail in any way; the user gets one line
-            raise InputError(f"cannot import module '{module_name}' for system '{reference}': {_one_line(exc)}") from None
+        except (Exception, SystemExit) as exc:  # an import can fail in any way (even sys.exit()); the user gets one line
+            raise InputError(f"cannot import module '{module_name}' for system '{reference}': "
+                             f"{_one_line(exc) if not isinstance(exc, SystemExit) else f'it called sys.exit({exc.code!r})'}") from None
         factory = getattr(module, func_name, None)
         if factory is None or not callable(factory):
             raise InputError(f"module '{module_name}' has no function '{func_name}'")
@@ -79,8 +82,9 @@ def get_system(reference: str, params: dict | None = None) -> ControlAffineSyste
             raise InputError(f"bad parameters for system '{reference}': {_one_line(exc)}") from None
     try:
         system = factory(**params)
-    except Exception as exc:
-        raise InputError(f"system '{reference}' failed to build: {_one_line(exc)}") from None
+    except (Exception, SystemExit) as exc:  # SystemExit: a factory that calls sys.exit() must not end the command
+        reason = _one_line(exc) if not isinstance(exc, SystemExit) else f"it called sys.exit({exc.code!r})"
+        raise InputError(f"system '{reference}' failed to build: {reason}") from None
     if not isinstance(system, ControlAffineSystem):
         raise InputError(f"'{reference}' returned {type(system).__name__}, not a ControlAffineSystem")
     try:
@@ -89,6 +93,57 @@ def get_system(reference: str, params: dict | None = None) -> ControlAffineSyste
         _ = system.program
     except Exception as exc:
         raise InputError(f"system '{reference}' cannot be evaluated: {_one_line(exc)}") from None
+    _check_params(reference, system.params, signature)
+    _probe(reference, system)
     if system.reference != reference:
         object.__setattr__(system, "reference", reference)
     return system
+
+
+PARAM_TYPES = (str, int, float, bool, type(None), np.number, np.bool_, np.str_)  # numpy scalars are stored as Python's
+
+
+def _check_params(reference: str, params, signature) -> None:
+    """The system's ``params`` rebuild it: plain values, each an argument its function takes (docs/systems.md).
+
+    A model file stores them and the loader calls the function with them again, so a system that records
+    anything else would be trained and saved, and then refused by every command that loads the file.
+    """
+    if not isinstance(params, dict):
+        raise InputError(f"system '{reference}': params must be a dict of its function's arguments, "
+                         f"not {type(params).__name__}")
+    for key, value in params.items():
+        if not isinstance(key, str) or not isinstance(value, PARAM_TYPES):
+            raise InputError(f"system '{reference}': params[{key!r}] is {type(value).__name__}; params hold "
+                             "plain numbers and strings (the model file stores them)")
+    if signature is not None:
+        try:
+            signature.bind(**params)
+        except TypeError as exc:
+            raise InputError(f"system '{reference}' records params {sorted(params)} that its function does not take "
+                             f"({_one_line(exc)}); params must name every argument, and only those, so that the model "
+                             "file can rebuild the system") from None
+
+
+def _probe(reference: str, system: ControlAffineSystem) -> None:
+    """Evaluate the system at a few points of X: non-finite f, g, h, grad h, or a broken indicator, is refused now.
+
+    Without it, NaN dynamics train a network of NaN weights (written, then refused by the loader) or an
+    HJ kernel of nothing; an indicator (true_safe, kernel) that raises or returns the wrong shape would
+    end the certification run with a traceback after all its work.
+    """
+    rng = np.random.default_rng(0)
+    points = np.vstack([(system.lo + system.hi) / 2, system.lo + (system.hi - system.lo) * rng.random((15, system.n))])
+    try:
+        values = system.evaluate(points)
+    except Exception as exc:  # noqa: BLE001 - a user system can fail in any way; one line
+        raise InputError(f"system '{reference}' cannot be evaluated: {_one_line(exc)}") from None
+    for name in ("f", "g", "h", "grad_h"):
+        bad = ~np.isfinite(values[name].reshape(len(points), -1)).all(axis=1)
+        if bad.any():
+            at = np.array2string(points[int(np.argmax(bad))], precision=4, separator=", ")
+            raise InputError(f"system '{reference}': {name} is not finite (NaN or inf) at x = {at} in X; "
+                             "f, g and h must be finite on all of X")
+    for what, call in (("true_safe", system.in_true_safe_set), ("kernel", system.in_kernel)):
+        if getattr(system, what) is not None:
+            call(points)  # raises InputError with one line for an indicator that fails or has the wrong shape

@@ -15,6 +15,7 @@ from typing import Callable
 import casadi as ca
 import numpy as np
 
+from pcbf_verify.errors import InputError
 from pcbf_verify.graph import Program, evaluate_numpy
 from pcbf_verify.systems.periodic import not_periodic_in
 from pcbf_verify.systems.polytope import InputPolytope
@@ -65,9 +66,13 @@ class ControlAffineSystem:
     safe_box: tuple | None = None  # (lo, hi) of a box that contains {h >= 0}, for rejection sampling
 
     def __post_init__(self):
+        if not isinstance(self.name, str) or not self.name.strip() or not self.name.isprintable():
+            raise ValueError(f"name must be a non-empty string on one line (reports and file names use it), got {self.name!r}")
+        if not isinstance(self.x, ca.SX):
+            raise ValueError(f"x must be an SX column of symbols (ca.SX.sym('x', n)), got {type(self.x).__name__}")
         n = self.x.numel()
-        if self.x.shape != (n, 1) or not self.x.is_symbolic():
-            raise ValueError("x must be an SX column of symbols")
+        if self.x.shape != (n, 1) or not self.x.is_symbolic() or n < 1:
+            raise ValueError("x must be an SX column of at least one symbol")
         if self.f.shape != (n, 1):
             raise ValueError(f"f must be {n}x1, got {self.f.shape}")
         m = self.inputs.dim
@@ -77,10 +82,15 @@ class ControlAffineSystem:
             raise ValueError("h must be a scalar expression")
         if len(self.state_lo) != n or len(self.state_hi) != n:
             raise ValueError("state box must have one bound per state")
-        if not all(np.isfinite(a) and np.isfinite(b) and a < b for a, b in zip(self.state_lo, self.state_hi)):
-            raise ValueError("state box needs finite lo < hi")
+        if not all(np.isfinite(a) and np.isfinite(b) and a < b and np.isfinite(b - a)
+                   for a, b in zip(self.state_lo, self.state_hi)):
+            raise ValueError("state box needs finite lo < hi (and a finite width hi - lo)")
         if len(self.state_names) != n or len(self.input_names) != m:
             raise ValueError("one name per state and per input")
+        if not all(isinstance(s, str) and s.strip() and s.isprintable() for s in (*self.state_names, *self.input_names)):
+            raise ValueError("state and input names must be non-empty strings on one line, got "
+                             f"{tuple(self.state_names)!r} and {tuple(self.input_names)!r}")
+        self._check_optional_parts(n)
         if not self.periodic:
             object.__setattr__(self, "periodic", (False,) * n)
         if len(self.periodic) != n:
@@ -97,6 +107,25 @@ class ControlAffineSystem:
         object.__setattr__(self, "state_hi", tuple(float(v) for v in self.state_hi))
         if not self.reference:
             object.__setattr__(self, "reference", self.name)
+
+    def _check_optional_parts(self, n: int) -> None:
+        """safe_box: a finite box (lo < hi) with one bound per state; indicators callable; kernel_area finite > 0."""
+        if self.safe_box is not None:
+            try:
+                lo, hi = (np.asarray(b, dtype=float) for b in self.safe_box)
+            except (TypeError, ValueError):
+                raise ValueError(f"safe_box must be (lo, hi) with {n} numbers each, got {self.safe_box!r}") from None
+            if lo.shape != (n,) or hi.shape != (n,) or not (np.isfinite(lo).all() and np.isfinite(hi).all()
+                                                            and (lo < hi).all()):
+                raise ValueError(f"safe_box must be (lo, hi) with {n} finite numbers each and lo < hi, "
+                                 f"got {self.safe_box!r}")
+        for what in ("true_safe", "kernel"):
+            if getattr(self, what) is not None and not callable(getattr(self, what)):
+                raise ValueError(f"{what} must be a function of points (N, n) -> bool (N,), got "
+                                 f"{type(getattr(self, what)).__name__}")
+        if self.kernel_area is not None and (isinstance(self.kernel_area, bool) or not isinstance(
+                self.kernel_area, (int, float, np.number)) or not (np.isfinite(self.kernel_area) and self.kernel_area > 0)):
+            raise ValueError(f"kernel_area must be a finite number > 0, got {self.kernel_area!r}")
 
     def _check_periodic(self, i: int) -> None:
         """Refuse a periodic state unless f, g and h are provably 2 pi periodic in it.
@@ -170,11 +199,24 @@ class ControlAffineSystem:
     def in_true_safe_set(self, x: np.ndarray) -> np.ndarray:
         """Indicator of the true safe set (the box or union the user wrote), else {h >= 0}."""
         if self.true_safe is not None:
-            return np.asarray(self.true_safe(np.atleast_2d(x)), dtype=bool)
+            return self._indicator("true_safe", self.true_safe, x)
         return self.h_values(x) >= 0
 
     def in_kernel(self, x: np.ndarray) -> np.ndarray | None:
-        return None if self.kernel is None else np.asarray(self.kernel(np.atleast_2d(x)), dtype=bool)
+        return None if self.kernel is None else self._indicator("kernel", self.kernel, x)
+
+    def _indicator(self, what: str, fn, x) -> np.ndarray:
+        """A user's indicator at points (N, n): bool (N,), or InputError with one line (it raised, or its shape is wrong)."""
+        points = np.atleast_2d(x)
+        try:
+            out = np.asarray(fn(points), dtype=bool)
+        except Exception as exc:  # noqa: BLE001 - the user's code: one line, not a traceback after the whole run
+            text = " ".join(str(exc).split())[:200]
+            raise InputError(f"system '{self.name}': its {what} function raised {type(exc).__name__}: {text}") from None
+        if out.shape != (len(points),):
+            raise InputError(f"system '{self.name}': its {what} function returned shape {out.shape} for {len(points)} "
+                             f"points; it must return one bool per point, shape ({len(points)},)")
+        return out
 
     @cached_property
     def fingerprint(self) -> str:
