@@ -21,6 +21,7 @@ from pcbf_verify.interval import (
     add,
     idot,
     intersect,
+    linear,
     mul,
     sub,
 )
@@ -89,6 +90,46 @@ def _lower_in_set(at_mid: dict, box: dict, dx: Interval, level: float) -> np.nda
     return best
 
 
+def between_weights(k: int) -> np.ndarray:
+    """Convex weights (J, k) over the k vertices whose rows sum to 1 exactly in floats: the midpoint of every
+    pair (up to 8 vertices), and the centroid where k is a power of two (1/k exact, its partial sums too)."""
+    rows = []
+    if 2 <= k <= 8:
+        for i in range(k):
+            for j in range(i + 1, k):
+                w = np.zeros(k)
+                w[i] = w[j] = 0.5
+                rows.append(w)
+    if k > 2 and k & (k - 1) == 0:
+        rows.append(np.full(k, 1.0 / k))
+    return np.array(rows).reshape(-1, k)
+
+
+def with_inputs_between(box: dict, at_mid: dict) -> tuple[dict, dict]:
+    """``box`` and ``at_mid`` with c_v and grad_c_v extended by inputs between the vertices (``between_weights``).
+
+    c_u is affine in u, so for u = sum_v w_v v with w >= 0 and sum w = 1 exactly, c_u = sum_v w_v c_v <= max_v c_v:
+    a lower bound of c_u on a box is one of c.  No single vertex may work on a whole box where the best vertex
+    changes inside it (the planar quadrotor's two thrusts, whose difference turns it at 65 rad/s^2 per newton:
+    each vertex's c changes fast across the box, a constant thrust in between much less); a constant input in
+    between can.  The combinations go through ``linear``, which bounds the rounding of the weighted sums, and
+    each enclosure of c_u keeps its own mean-value form: sum_v w_v grad c_v(xi_v) lies in sum_v w_v grad_c_v(B).
+    """
+    k = at_mid["c_v"].shape[-1]
+    W = between_weights(k)
+    if len(W) == 0:
+        return box, at_mid
+
+    def extend(values: Interval, axis: int) -> Interval:
+        moved = Interval(np.moveaxis(values.lo, axis, -1), np.moveaxis(values.hi, axis, -1))
+        mixed = linear(moved, W)
+        return Interval(np.moveaxis(np.concatenate([moved.lo, mixed.lo], axis=-1), -1, axis),
+                        np.moveaxis(np.concatenate([moved.hi, mixed.hi], axis=-1), -1, axis))
+
+    return ({**box, "c_v": extend(box["c_v"], 1), "grad_c_v": extend(box["grad_c_v"], 1)},
+            {**at_mid, "c_v": extend(at_mid["c_v"], 1)})
+
+
 def _mean_value(center: Interval, deriv: Interval, dx: Interval) -> Interval:
     """Return center + deriv . dx (sum over the last axis)."""
     return add(center, idot(deriv, dx, axis=-1))
@@ -129,11 +170,17 @@ def barrier_bounds(
         if condition:
             c_v = intersect(c_v, _mean_value(at_mid["c_v"], box["grad_c_v"], dx[:, None, :]))
     c_lower = None if c_v is None else np.max(c_v.lo, axis=1)
+    mixed_box, mixed_mid = box, at_mid
+    if mean_value and condition:
+        # The same forms for inputs between the vertices (constant on the box): lb max_v c_v >= lb c_u.
+        mixed_box, mixed_mid = with_inputs_between(box, at_mid)
+        mixed = _mean_value(mixed_mid["c_v"], mixed_box["grad_c_v"], dx[:, None, :])
+        c_lower = np.maximum(c_lower, np.max(mixed.lo, axis=1))
     c_in_set = None
     if condition and level is not None:
         c_in_set = c_lower
         if mean_value:
-            c_in_set = np.maximum(c_lower, _lower_in_set(at_mid, box, dx, float(level)))
+            c_in_set = np.maximum(c_lower, _lower_in_set(mixed_mid, mixed_box, dx, float(level)))
     return BarrierBounds(
         h_theta=h_theta,
         grad=box.get("grad"),

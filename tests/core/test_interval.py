@@ -322,6 +322,7 @@ def test_network_bounds_enclose_torch(system_name, activation, periodic):
         ("double_integrator", "softplus"),
         ("double_integrator", "silu"),
         ("three_states", "silu"),
+        ("planar_quadrotor", "tanh"),  # 4 input vertices: 6 pair midpoints and the centroid join the vertices
     ],
 )
 def test_barrier_bounds_enclose_condition(system_name, activation):
@@ -380,3 +381,43 @@ def test_analytic_barrier_bounds_enclose_condition():
         ev = barrier.evaluate(pts)
         assert np.all(bb.h_theta.contains(ev["h_theta"]))
         assert np.all(bb.c_v.contains(ev["c_v"]))
+
+
+def test_inputs_between_the_vertices_give_sound_and_tighter_lower_bounds():
+    """lb c from constant inputs between the vertices (certify.interval.with_inputs_between): never above the
+    sampled c on a box, never below the vertices' own bound, and above it where the best vertex changes."""
+    from certify.interval import between_weights
+
+    for k in (2, 3, 4, 8, 16):
+        W = between_weights(k)
+        assert np.all(W >= 0) and np.all(W.sum(axis=1) == 1.0)  # exactly, in floats
+    system = get_system("planar_quadrotor")
+    x = system.x
+    # Near hover (vz = omega = 0) every vertex of the thrust box moves c fast: no thrust or full thrust by
+    # -+2 g per unit of vz, one rotor alone by -+2 (l / I) m g / 9 = 69 per unit of omega (the rotors' difference
+    # turns the quadrotor at l / I = 65 rad/s^2 per newton).  The midpoint of (m g, 0) and (0, m g) is the hover
+    # thrust: neither term, so c = gamma h_theta > 0 across boxes on which no vertex alone is positive.
+    barrier = AnalyticBarrier(system, 1.0 - x[4] ** 2 - x[5] ** 2 / 9)
+    rng = np.random.default_rng(7)
+    K = 400
+    c = system.sample_box(rng, K)
+    c[:, 2] = rng.uniform(-0.05, 0.05, K)
+    c[:, 4:] = rng.uniform(-0.05, 0.05, (K, 2))
+    w = 10.0 ** rng.uniform(-3, -1.5, (K, 1)) * (system.hi - system.lo)
+    lo, hi = c - w, c + w
+    bb = barrier_bounds(barrier, lo, hi, mean_value=True)
+    vertices_only = np.max(bb.c_v.lo, axis=1)  # each vertex's own mean-value and natural forms
+    assert np.all(bb.c_lower >= vertices_only)
+    assert np.mean(bb.c_lower > vertices_only + 1e-6) > 0.25
+    assert np.sum((vertices_only <= 0) & (bb.c_lower > 0)) >= 10  # boxes only the midpoints decide
+    for _rep in range(8):
+        xs = np.clip(lo + (hi - lo) * rng.random((K, system.n)), lo, hi)
+        assert np.all(bb.c_lower <= barrier.evaluate(xs)["c"])
+    # And on a random network (where the midpoints seldom win), still never above the sampled c.
+    network = _random_barrier(system, "tanh", seed=5, scale_weights=1.0)
+    bn = barrier_bounds(network, lo, hi, mean_value=True, level=0.0)
+    for _rep in range(8):
+        xs = np.clip(lo + (hi - lo) * rng.random((K, system.n)), lo, hi)
+        ev = network.evaluate(xs)
+        assert np.all(bn.c_lower <= ev["c"])
+        assert np.all(bn.c_lower_in_set[ev["h_theta"] >= 0] <= ev["c"][ev["h_theta"] >= 0])
