@@ -126,6 +126,8 @@ def build_parser():
     p.add_argument("--method", choices=["pareto", "linear", "sos"], default=d.method,
                    help="pareto or linear: a neural PCBF; sos: a polynomial barrier by SOS programming (polynomial f, g)")
     p.add_argument("--degree", type=_sos_degree, default=SOSConfig().degree, help="--method sos: degree of b (even)")
+    p.add_argument("--sos-iterations", type=int_at_least(0, 1000), default=SOSConfig().iterations,
+                   help="--method sos: alternation rounds at most (each solves two SDPs; in 6-D minutes each)")
     p.add_argument("--sampling", choices=["inside", "boundary"], default=d.sampling)
     p.add_argument("--volume-domain", choices=["S", "C"], default=d.volume_domain, help="where L_vol is sampled")
     p.add_argument("--seed", type=_seed, default=d.seed)
@@ -177,7 +179,8 @@ def _sos_degree(text: str) -> int:
 def _run_sos(args, system, output: Path) -> int:
     """pcbf-train --method sos: synthesize; with --rounds, the certifier's checks decide (exit 0 certified, 1 not)."""
     try:
-        config = SOSConfig(degree=args.degree, gamma=default_gamma(system) if args.gamma == "rate" else args.gamma)
+        config = SOSConfig(degree=args.degree, iterations=args.sos_iterations,
+                           gamma=default_gamma(system) if args.gamma == "rate" else args.gamma)
     except ValueError as exc:
         raise InputError(str(exc)) from None
     if args.resume:
@@ -263,7 +266,7 @@ def _check_network(system, config) -> None:
         raise InputError(f"--hidden {','.join(map(str, config.hidden))} gives {parameters} parameters for "
                          f"'{system.name}'; a model file holds at most {MAX_PARAMETERS}")
     # Training samples S = {h >= 0} by rejection from its box and cannot start without a sample: the same draws
-    # as the trainer's pool (learner.sampling.SafeSetPool raises a ValueError, a traceback, after them).
+    # as the trainer's pool (learner.sampling.SafeSetPool refuses the same, but only once the trainer is built).
     if len(sample_safe_set(system, config.pool_size, np.random.default_rng(config.seed))) == 0:
         lo, hi = system.safe_set_bounds()
         raise InputError(f"system '{system.reference}': no sample of S = {{h >= 0}} found in the trainer's budget of "

@@ -8,6 +8,8 @@ import torch
 
 from pcbf_verify.app import train_cmd
 from pcbf_verify.app.certify_cmd import certify_main
+from pcbf_verify.checkpoint import load_model
+from pcbf_verify.systems import get_system
 
 SYSTEM = "tests.learner.test_sos:unstable_scalar"  # x' = x + u, |u| <= 1, S = [-2, 2]: kernel [-1, 1]
 FAST = ["--grid", "400", "--starts", "5", "--proof-seconds", "20"]
@@ -38,3 +40,14 @@ def test_pcbf_certify_refuses_a_hostile_polynomial_file_in_one_line(tmp_path, ca
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "non-finite" in err[0]
     assert not (tmp_path / "r").exists()
+
+
+def test_sos_iterations_bound_the_alternation(tmp_path):
+    """--sos-iterations N stops the alternation after N rounds (0: the LQR start alone), and the file records it."""
+    for rounds in (0, 1):
+        model = tmp_path / f"sos{rounds}.pt"
+        code = train_cmd.main([SYSTEM, "--method", "sos", "--degree", "2", "--sos-iterations", str(rounds),
+                               "-o", str(model), "--quiet"])
+        assert code == 0
+        training = load_model(model, system=get_system(SYSTEM)).training
+        assert training["iterations"] == rounds and training["sos"]["rounds"] == rounds
