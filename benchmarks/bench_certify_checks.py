@@ -13,7 +13,6 @@ object; with --out it also writes a Markdown table beside the JSON.
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import json
 import os
@@ -31,10 +30,13 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.machine import machine  # noqa: E402
+from certify.certification import MAX_GRID, MAX_STARTS  # noqa: E402
 from certify.falsify import falsify  # noqa: E402
 from certify.grid import FastEvaluator, grid_check  # noqa: E402
 from pcbf_verify import NeuralBarrier, get_system  # noqa: E402
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded  # noqa: E402
 from pcbf_verify.checkpoint import load_model  # noqa: E402
+from pcbf_verify.errors import InputError  # noqa: E402
 
 
 def _best_of(fn, repeats: int) -> tuple[float, float]:
@@ -49,7 +51,12 @@ def _best_of(fn, repeats: int) -> tuple[float, float]:
 
 def _baseline_grid_check(rev: str):
     """grid_check as it was at git revision ``rev``, imported from a temporary copy of certify/grid.py."""
-    source = subprocess.run(["git", "show", f"{rev}:certify/grid.py"], cwd=ROOT, check=True, capture_output=True, text=True).stdout
+    try:
+        source = subprocess.run(["git", "show", f"{rev}:certify/grid.py"], cwd=ROOT, check=True, capture_output=True,
+                                text=True).stdout
+    except (OSError, subprocess.CalledProcessError) as exc:
+        why = exc.stderr.strip() if isinstance(exc, subprocess.CalledProcessError) and exc.stderr else str(exc)
+        raise InputError(f"--baseline-rev {rev}: cannot read certify/grid.py there ({why})") from None
     folder = Path(tempfile.mkdtemp())
     path = folder / "grid_baseline.py"
     path.write_text(source)
@@ -143,10 +150,11 @@ def _markdown(results: dict, command: str) -> str:
 
 def main(argv: list[str] | None = None) -> dict:
     """Run the benchmark and return the results dictionary."""
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--points", type=int, default=1_000_000)
-    parser.add_argument("--starts", type=int, default=100)
-    parser.add_argument("--repeats", type=int, default=3)
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
+    # The points are held at once (pcbf-certify's grid holds at most MAX_GRID^2); the NLP figures need a start.
+    parser.add_argument("--points", type=int_at_least(1, MAX_GRID**2), default=1_000_000)
+    parser.add_argument("--starts", type=int_at_least(1, MAX_STARTS), default=100)
+    parser.add_argument("--repeats", type=int_at_least(1), default=3)
     parser.add_argument("--systems", default="double_integrator,inverted_pendulum,pendulum_lqr,quadrotor")
     parser.add_argument("--random-only", action="store_true", help="skip the committed trained models")
     parser.add_argument("--grid-only", action="store_true", help="skip the full-path, torch and IPOPT timings")
@@ -202,5 +210,10 @@ def main(argv: list[str] | None = None) -> dict:
     return results
 
 
-if __name__ == "__main__":
+def _cli() -> int:
     main()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(run_guarded("bench_certify_checks", _cli))

@@ -12,7 +12,6 @@ closed form, < 5 ms for the Clarabel QP.  Written with the machine it ran on.
 
 from __future__ import annotations
 
-import argparse
 import os
 import platform
 import sys
@@ -25,6 +24,7 @@ import torch
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded  # noqa: E402
 from pcbf_verify.barrier import Alpha, NeuralBarrier  # noqa: E402
 from pcbf_verify.filters import (  # noqa: E402
     CBFQP,
@@ -73,15 +73,17 @@ def per_step(filt, x: np.ndarray, u: np.ndarray, repeat: int) -> tuple[float, fl
     return float(np.median(t)), float(t.mean()), float(t.max())
 
 
+MAX_TRAJECTORIES = 10_000  # 4 x 250 filter steps each, one after another: more is days of simulation
+
+
 def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", default=str(ROOT / "benchmarks" / "results" / "filters.md"))
     parser.add_argument("--quick", action="store_true", help="fewer repetitions (smoke run)")
-    parser.add_argument("--trajectories", type=int, default=64,
-                        help="initial states per committed model in the invariance section (default 64)")
+    parser.add_argument("--trajectories", type=int_at_least(1, MAX_TRAJECTORIES), default=64,
+                        help="initial states per committed model in the invariance section (default 64, at most "
+                        f"{MAX_TRAJECTORIES}: each is simulated 4 times, one after another)")
     args = parser.parse_args()
-    if args.trajectories < 1:
-        parser.error("--trajectories must be >= 1")
     repeat = 60 if args.quick else 400
     # One state per call: torch's intra-op threads only add synchronization (on a busy
     # 2-core machine a 32x32 matmul took 30 ms with 2 threads, 0.05 ms with 1).
@@ -222,4 +224,4 @@ def invariance_rows(count: int) -> list[dict]:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("bench_filters", lambda: main() or 0))

@@ -12,7 +12,6 @@ stated beside the numbers: with an uncertified barrier they are evidence about t
 
 from __future__ import annotations
 
-import argparse
 import json
 import resource
 import sys
@@ -25,6 +24,7 @@ matplotlib.use("Agg")
 
 from benchmarks.bench_quadrotor_train import quality  # noqa: E402
 from benchmarks.machine import machine, machine_line, write_results  # noqa: E402
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded  # noqa: E402
 from pcbf_verify.checkpoint import atomic_write_bytes, load_model  # noqa: E402
 from pcbf_verify.filters.flight import flight_plot, flight_study  # noqa: E402
 
@@ -38,11 +38,15 @@ def verdict_of(model_path: Path) -> str:
     return "not checked here"
 
 
+MAX_STARTS = 10_000  # each start is two closed-loop flights with a QP per step: more is days
+
+
 def main(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default="reports/quadrotor/model.pt")
-    p.add_argument("--starts", type=int, default=100)
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--starts", type=int_at_least(1, MAX_STARTS), default=100,
+                   help=f"hovering starts (default 100, at most {MAX_STARTS}: each is flown twice, one after another)")
+    p.add_argument("--seed", type=int_at_least(0), default=0)
     p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args(argv)
     info = machine()
@@ -102,4 +106,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(run_guarded("bench_flight", main))

@@ -25,7 +25,9 @@ from benchmarks.machine import benchmark_parser, machine, machine_line, write_re
 from certify.run import CertifyOptions, certify_barrier  # noqa: E402
 from learner.train import TrainConfig  # noqa: E402
 from pcbf_verify import get_system  # noqa: E402
+from pcbf_verify.app.common import int_at_least, run_guarded  # noqa: E402
 from pcbf_verify.app.loop import LoopConfig, run_loop  # noqa: E402
+from pcbf_verify.errors import InputError  # noqa: E402
 
 
 def certification_row(barrier) -> dict:
@@ -122,13 +124,18 @@ def claims(rows: list[dict]) -> list[str]:
 
 def main(argv=None) -> int:
     p = benchmark_parser(__doc__, str(ROOT / "benchmarks" / "results"))
-    p.add_argument("--rounds", type=int, default=6)
+    p.add_argument("--rounds", type=int_at_least(1), default=6)
     p.add_argument("--volume-domain", choices=["S", "C"], default="S", help="where L_vol is sampled")
     p.add_argument("--from-json", default=None, help="rewrite the Markdown from an earlier run's JSON instead of running")
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     if args.from_json:
-        saved = json.loads(Path(args.from_json).read_text())
+        try:
+            saved = json.loads(Path(args.from_json).read_text())
+        except (OSError, ValueError) as exc:
+            raise InputError(f"--from-json {args.from_json}: cannot read it ({exc})") from None
+        if not (isinstance(saved, dict) and isinstance(saved.get("machine"), dict) and isinstance(saved.get("rows"), list)):
+            raise InputError(f"--from-json {args.from_json}: not a loop.json of this benchmark (machine and rows)")
         write_results(args.out, "loop", saved["machine"], saved["rows"], markdown(saved["rows"], saved["machine"]))
         return 0
     info = machine()
@@ -138,4 +145,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_guarded("bench_loop", main))

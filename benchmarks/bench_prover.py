@@ -19,7 +19,6 @@ cluster of each given size, instead of in-process; the cluster is started before
 
 from __future__ import annotations
 
-import argparse
 import json
 import time
 from pathlib import Path
@@ -32,9 +31,12 @@ import torch
 from benchmarks.machine import machine
 from certify.cluster import ClusterSpec, open_session
 from certify.distributed import prove_distributed
-from certify.prove import prove
+from certify.prove import MAX_PROOF_DIM, prove
+from pcbf_verify.app.cluster_args import MAX_LOCAL_WORKERS
+from pcbf_verify.app.common import ArgumentParser, float_in, int_at_least, run_guarded
 from pcbf_verify.barrier import NeuralBarrier
-from pcbf_verify.checkpoint import load_model
+from pcbf_verify.checkpoint import MAX_WIDTH, load_model
+from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope
 
 DI_GAIN = (-1.0, -1.5)
@@ -153,20 +155,24 @@ def _markdown(info: dict, data: dict) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--dims", type=int, nargs="+", default=[2, 3, 4, 6])
-    p.add_argument("--widths", type=int, nargs="+", default=[16, 32, 64])
-    p.add_argument("--seconds", type=float, default=300.0, help="proof budget per case")
+    p = ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--dims", type=int_at_least(1, MAX_PROOF_DIM), nargs="+", default=[2, 3, 4, 6],
+                   help=f"state dimensions, 1..{MAX_PROOF_DIM} (the prover's range)")
+    p.add_argument("--widths", type=int_at_least(1, MAX_WIDTH), nargs="+", default=[16, 32, 64])
+    p.add_argument("--seconds", type=float_in(0.0, strict=True), default=300.0, help="proof budget per case")
     p.add_argument("--out", default="benchmarks/results/prover")
     p.add_argument("--models", action="store_true", help="also the committed DI and pendulum models")
     p.add_argument("--append", action="store_true", help="add to the results already in --out")
-    p.add_argument("--workers", type=int, nargs="+", default=None,
+    p.add_argument("--workers", type=int_at_least(1, MAX_LOCAL_WORKERS), nargs="+", default=None,
                    help="run each case as Dask subtrees on local clusters of these sizes (default: in-process)")
     p.add_argument("--bounds", choices=("all", *KINDS), nargs="+", default=["all"])
     args = p.parse_args()
     info = machine()
     out = Path(args.out)
-    data = json.loads(out.with_suffix(".json").read_text()) if args.append and out.with_suffix(".json").exists() else {}
+    try:
+        data = json.loads(out.with_suffix(".json").read_text()) if args.append and out.with_suffix(".json").exists() else {}
+    except (OSError, ValueError) as exc:
+        raise InputError(f"--append: cannot read {out.with_suffix('.json')} ({exc})") from None
     if "rows" in data:  # a file from the first version of this script: one run at the top level
         data = {"runs": [{"machine": data["machine"], "budget_seconds": data["budget_seconds"], "rows": data["rows"]}]}
     data["machine"] = info
@@ -194,4 +200,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("bench_prover", lambda: main() or 0))

@@ -11,6 +11,7 @@ goal.  The training's peak RSS is the child process's (resource.getrusage of the
 from __future__ import annotations
 
 import argparse
+import math
 import resource
 import subprocess
 import time
@@ -20,6 +21,8 @@ import numpy as np
 
 from benchmarks.machine import machine, machine_line, write_results
 from learner.rate import safe_samples
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
+from pcbf_verify.app.train_cmd import SEED_MAX
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.filters.flight import Flight
 
@@ -81,10 +84,23 @@ def _markdown(info: dict, rows: list) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _gamma(text: str) -> str:
+    """'default', 'rate' or a finite number > 0, as given (it goes into the command and the file name)."""
+    if text in ("default", "rate"):
+        return text
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0):
+        raise argparse.ArgumentTypeError(f"expected 'default', 'rate' or a finite number > 0, got {text!r}")
+    return text
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--gammas", nargs="+", default=["default"], help="'default', a number, or 'rate'")
-    p.add_argument("--seed", type=int, default=0)
+    p = ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--gammas", nargs="+", type=_gamma, default=["default"], help="'default', a number, or 'rate'")
+    p.add_argument("--seed", type=int_at_least(0, SEED_MAX), default=0)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--models", default="/tmp/pcbf-bench-quadrotor", help="folder for the model files (not committed)")
     args = p.parse_args()
@@ -98,4 +114,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("bench_quadrotor_train", lambda: main() or 0))

@@ -14,7 +14,6 @@ and seeds.md; with --resume-from, runs already in the JSON are kept and not reru
 
 from __future__ import annotations
 
-import argparse
 import json
 import statistics
 import subprocess
@@ -25,6 +24,9 @@ from pathlib import Path
 import torch
 
 from benchmarks.machine import machine, machine_line
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
+from pcbf_verify.app.train_cmd import SEED_MAX
+from pcbf_verify.errors import InputError
 
 SYSTEMS = ["double_integrator", "inverted_pendulum", "pendulum_lqr", "dubins_car"]
 ROUNDS = 15  # the loop stops at its first certificate (then scale checks), so rounds past it cost only uncertified runs
@@ -135,10 +137,10 @@ def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str
 
 
 def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--systems", nargs="+", default=SYSTEMS)
-    p.add_argument("--seeds", nargs="+", type=int, default=[0, 1, 2, 3, 4])
-    p.add_argument("--rounds", type=int, default=ROUNDS)
+    p.add_argument("--seeds", nargs="+", type=int_at_least(0, SEED_MAX), default=[0, 1, 2, 3, 4])
+    p.add_argument("--rounds", type=int_at_least(0), default=ROUNDS)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--models", default="/tmp/pcbf-bench-seeds", help="folder for the model files (not committed)")
     p.add_argument("--resume-from", action="store_true", help="keep the runs already in seeds.json")
@@ -149,7 +151,10 @@ def main(argv=None) -> int:
     info = machine()
     rows: list[dict] = []
     if args.resume_from and (out / "seeds.json").exists():
-        rows = json.loads((out / "seeds.json").read_text())["rows"]
+        try:
+            rows = json.loads((out / "seeds.json").read_text())["rows"]
+        except (OSError, ValueError, KeyError, TypeError) as exc:
+            raise InputError(f"--resume-from: cannot read the runs of {out / 'seeds.json'} ({exc!r})") from None
     done = {(r["system"], r["seed"]) for r in rows}
     for system in args.systems:
         for seed in args.seeds:
@@ -175,4 +180,4 @@ def _write(out: Path, info: dict, rows: list[dict], rounds: int) -> None:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_guarded("bench_seeds", main))

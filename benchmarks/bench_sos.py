@@ -22,8 +22,10 @@ from pathlib import Path
 from benchmarks.machine import machine, machine_line
 from certify.run import CertifyOptions, certify_barrier
 from learner.sos import SOSConfig
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.sos_loop import run_sos
 from pcbf_verify.checkpoint import load_model
+from pcbf_verify.errors import InputError
 from pcbf_verify.systems import get_system
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -93,15 +95,27 @@ def markdown(rows: list[dict], info: dict, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _degree(text: str) -> int:
+    """An SOS degree as pcbf-train --method sos takes it: an even integer in 2..16 (learner.sos.SOSConfig)."""
+    value = int_at_least(2, 16)(text)
+    if value % 2:
+        raise argparse.ArgumentTypeError(f"must be an even integer, got {value}")
+    return value
+
+
 def main(argv=None) -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--systems", nargs="+", default=list(SYSTEMS))
-    p.add_argument("--degrees", nargs="+", type=int, default=[2, 4, 6, 8, 10])
-    p.add_argument("--rounds", type=int, default=4, help="tries of the SOS loop (pcbf-train --rounds)")
+    p.add_argument("--degrees", nargs="+", type=_degree, default=[2, 4, 6, 8, 10])
+    p.add_argument("--rounds", type=int_at_least(0), default=4, help="tries of the SOS loop (pcbf-train --rounds)")
     p.add_argument("--min-gain", type=float, default=0.5, help="coverage points a higher degree must add to go on")
     p.add_argument("--max-synthesis", type=float, default=600.0, help="no higher degree after a synthesis this long")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args(argv)
+    for name in args.systems:  # the PCBF's row is read from its committed report: refuse before any synthesis
+        get_system(name)
+        if not (ROOT / "reports" / name / "certificate.json").is_file():
+            raise InputError(f"--systems {name}: no committed report reports/{name}/certificate.json to compare with")
     info = machine()
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
@@ -126,4 +140,4 @@ def main(argv=None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("bench_sos", lambda: main() or 0))

@@ -31,10 +31,13 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.machine import machine, machine_line
+from certify.certification import MAX_SAMPLES, MAX_STARTS
 from certify.cluster import ClusterSpec, open_session, run_tasks
 from certify.evaluator import FastEvaluator
 from certify.grid import sampling_box
-from certify.statistical import StatisticalConfig, nlp_from_worst, statistical_check
+from certify.statistical import MIN_SAMPLES, StatisticalConfig, nlp_from_worst, statistical_check
+from pcbf_verify.app.cluster_args import MAX_LOCAL_WORKERS
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.checkpoint import load_model
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -134,9 +137,17 @@ def _cli(model: str, samples: int, starts: int, workers: int) -> dict:
             "counterexamples": len(cert.get("counterexamples", []))}
 
 
+def _shown(model: str) -> str:
+    """The model's path relative to the repository where it lies inside it, else as given."""
+    try:
+        return str(Path(model).resolve().relative_to(ROOT))
+    except ValueError:
+        return model
+
+
 def _markdown(info: dict, rows: list[dict], args) -> str:
     lines = ["# Statistical check at 12-D scale (quadrotor, 16 input vertices)", "",
-             f"Machine: {machine_line(info)}. Model: `{Path(args.model).relative_to(ROOT)}`. "
+             f"Machine: {machine_line(info)}. Model: `{_shown(args.model)}`. "
              f"Command: `.venv/bin/python -m benchmarks.bench_statistical --samples {args.samples} --starts "
              f"{args.starts} --workers {args.workers}`.", "",
              "## Throughput of the full condition (h_theta, grad, f, g, 16 vertices at every point)", "",
@@ -169,18 +180,20 @@ def _markdown(info: dict, rows: list[dict], args) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", default=str(MODEL))
-    p.add_argument("--samples", type=int, default=10_000_000)
-    p.add_argument("--starts", type=int, default=1000)
-    p.add_argument("--workers", type=int, default=2)
+    # As pcbf-certify takes them (its run is the last row), and a local cluster no larger than it starts.
+    p.add_argument("--samples", type=int_at_least(MIN_SAMPLES, MAX_SAMPLES), default=10_000_000)
+    p.add_argument("--starts", type=int_at_least(0, MAX_STARTS), default=1000)
+    p.add_argument("--workers", type=int_at_least(1, MAX_LOCAL_WORKERS), default=2)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--one", choices=["throughput", "statistical"], help=argparse.SUPPRESS)
-    p.add_argument("--one-workers", type=int, default=0, help=argparse.SUPPRESS)
+    p.add_argument("--one-workers", type=int_at_least(0, MAX_LOCAL_WORKERS), default=0, help=argparse.SUPPRESS)
     args = p.parse_args()
     if args.one:
         print(json.dumps(one(args.one, args.model, args.samples, args.starts, args.one_workers)))
         return
+    load_model(args.model)  # a bad model file is one line here, not a failed measurement process
     info = machine()
     common = ["--model", args.model, "--samples", str(args.samples), "--starts", str(args.starts)]
     rows = []
@@ -198,4 +211,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("bench_statistical", lambda: main() or 0))

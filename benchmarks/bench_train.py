@@ -23,6 +23,8 @@ from benchmarks.machine import benchmark_parser, machine, machine_line, write_re
 from certify.grid import FastEvaluator  # noqa: E402
 from learner.train import TrainConfig, Trainer  # noqa: E402
 from pcbf_verify import get_system  # noqa: E402
+from pcbf_verify.app.common import int_at_least, run_guarded  # noqa: E402
+from pcbf_verify.app.train_cmd import SEED_MAX  # noqa: E402
 
 
 def grid_quality(barrier, resolution: int = 1000) -> dict:
@@ -90,7 +92,7 @@ def markdown(rows: list[dict], info: dict) -> str:
 
 def main(argv=None) -> int:
     p = benchmark_parser(__doc__, str(ROOT / "benchmarks" / "results"))
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_at_least(0, SEED_MAX), default=0)
     args = p.parse_args(argv)
     torch.set_num_threads(1)
     info = machine()
@@ -100,4 +102,4 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(run_guarded("bench_train", main))

@@ -21,7 +21,6 @@ and the corners are left out, so this is an estimate of the ceiling from above, 
 
 from __future__ import annotations
 
-import argparse
 import itertools
 import time
 from dataclasses import replace
@@ -29,6 +28,8 @@ from dataclasses import replace
 import numpy as np
 
 from benchmarks.machine import machine, machine_line, write_results
+from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
+from pcbf_verify.groundtruth.grid import MAX_GRID_NODES
 from pcbf_verify.groundtruth.hj import hj_ground_truth
 from pcbf_verify.systems import get_system
 from pcbf_verify.systems.base import InputPolytope
@@ -72,9 +73,13 @@ def wall_ceiling(gt, system) -> dict:
             "counter_clockwise_share": shares[(1, 1, 1, 1)], "clockwise_share": shares[(-1, -1, -1, -1)]}
 
 
+MAX_RESOLUTION = int(MAX_GRID_NODES ** (1 / 3))  # per axis of the 3-D kernel grid (pcbf_verify.groundtruth.grid)
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--resolution", type=int, default=41)
+    p = ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--resolution", type=int_at_least(8, MAX_RESOLUTION), default=41,
+                   help=f"nodes per axis of the HJ grids, 8..{MAX_RESOLUTION} (default 41)")
     p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
     info = machine()
@@ -109,4 +114,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("dubins_pieces", lambda: main() or 0))

@@ -28,7 +28,6 @@ Writes benchmarks/results/fuzz_models.json and .md (with --out, elsewhere).
 
 from __future__ import annotations
 
-import argparse
 import collections
 import copy
 import io
@@ -1352,22 +1351,31 @@ def markdown(result: dict) -> str:
     return "\n".join(lines)
 
 
+MAX_MUTANTS = 1_000_000  # 100 times the default: each mutant's row is held until the end, and days of loading
+
+
 def main(argv=None) -> int:
     from benchmarks.machine import machine
+    from pcbf_verify.app.cluster_args import MAX_LOCAL_WORKERS
+    from pcbf_verify.app.common import ArgumentParser, float_in, int_at_least
+    from pcbf_verify.checkpoint import load_model
 
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--model", action="append", default=None,
                    help=f"valid model file to mutate (repeatable; default {DEFAULT_MODEL.relative_to(ROOT)})")
-    p.add_argument("--mutants", type=int, default=10_000)
-    p.add_argument("--cli", type=int, default=60,
+    p.add_argument("--mutants", type=int_at_least(1, MAX_MUTANTS), default=10_000)
+    p.add_argument("--cli", type=int_at_least(0), default=60,
                    help="mutants also run through pcbf-certify (0: none; default 60: an accepted mutant's run takes "
                    "15-40 s on 2 cores, so 60 keeps the whole run near 15 minutes)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=2)
-    p.add_argument("--timeout", type=float, default=20.0, help="seconds per mutant in the loader")
-    p.add_argument("--cli-timeout", type=float, default=240.0, help="seconds per pcbf-certify run")
+    p.add_argument("--seed", type=int_at_least(0), default=0)
+    p.add_argument("--workers", type=int_at_least(1, MAX_LOCAL_WORKERS), default=2)
+    p.add_argument("--timeout", type=float_in(0.0, strict=True), default=20.0, help="seconds per mutant in the loader")
+    p.add_argument("--cli-timeout", type=float_in(0.0, strict=True), default=240.0,
+                   help="seconds per pcbf-certify run")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args(argv)
+    for model in args.model or []:
+        load_model(model)  # the mutants are made from valid model files: a bad one is one line, before any work
     info = machine()
     start = time.perf_counter()
     work = Path(tempfile.mkdtemp(prefix="pcbf-fuzz-bases-"))
@@ -1420,4 +1428,6 @@ def main(argv=None) -> int:
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    from pcbf_verify.app.common import run_guarded
+
+    raise SystemExit(run_guarded("fuzz_models", main))

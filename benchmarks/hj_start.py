@@ -21,7 +21,6 @@ left-turn piece (benchmarks.dubins_pieces):
 
 from __future__ import annotations
 
-import argparse
 import json
 import sys
 import time
@@ -34,6 +33,8 @@ import torch
 from benchmarks.dubins_pieces import pieces
 from benchmarks.machine import machine, machine_line, write_results
 from learner.train import TrainConfig, Trainer, make_barrier
+from pcbf_verify.app.common import ArgumentParser, float_in, int_at_least, run_guarded
+from pcbf_verify.app.train_cmd import SEED_MAX
 from pcbf_verify.groundtruth.hj import hj_ground_truth
 from pcbf_verify.systems.base import InputPolytope
 
@@ -103,19 +104,22 @@ def fit(system, gt, form: str, eps: float, steps: int, gradient_weight: float, s
     return barrier
 
 
+MAX_SAMPLES = 10_000_000  # checked at once (the network and the system at every sample): 33 times the default
+
+
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--pieces", nargs="+", default=["left", "full"], choices=["left", "right", "full"])
     p.add_argument("--forms", nargs="+", default=["sqrt", "direct"], choices=["sqrt", "direct"])
-    p.add_argument("--u-scale", type=float, nargs="+", default=[1.0])
-    p.add_argument("--disturbance", type=float, default=0.0,
+    p.add_argument("--u-scale", type=float_in(0.0, strict=True), nargs="+", default=[1.0])
+    p.add_argument("--disturbance", type=float_in(0.0), default=0.0,
                    help="V of the robust kernel: |d_i| <= this on every state, against the controller (slack for the fit)")
-    p.add_argument("--eps", type=float, default=0.01)
-    p.add_argument("--steps", type=int, default=6000)
-    p.add_argument("--gradient-weight", type=float, default=1.0)
-    p.add_argument("--samples", type=int, default=300_000)
+    p.add_argument("--eps", type=float_in(0.0), default=0.01)
+    p.add_argument("--steps", type=int_at_least(0), default=6000)
+    p.add_argument("--gradient-weight", type=float_in(0.0), default=1.0)
+    p.add_argument("--samples", type=int_at_least(1, MAX_SAMPLES), default=300_000)
     p.add_argument("--train-on", action="store_true", help="go on with the Trainer from each start fitted at U scale 1")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=int_at_least(0, SEED_MAX), default=0)
     p.add_argument("--out", default="benchmarks/results")
     p.add_argument("--name", default="hj_start", help="results file name (without .md/.json)")
     args = p.parse_args()
@@ -180,4 +184,4 @@ def main() -> None:
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("hj_start", lambda: main() or 0))

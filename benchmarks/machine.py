@@ -34,13 +34,17 @@ def machine_line(info: dict) -> str:
 
 
 def benchmark_parser(doc: str, default_out: str):
-    """The arguments every 2-D benchmark takes: systems, methods, samplings, output folder."""
-    import argparse
+    """The arguments every 2-D benchmark takes: systems, methods, samplings, output folder.
 
-    p = argparse.ArgumentParser(description=doc.splitlines()[0])
+    Its errors are one line (pcbf_verify.app.common.ArgumentParser raises InputError: run the main under run_guarded).
+    """
+    from learner.config import METHODS, SAMPLINGS
+    from pcbf_verify.app.common import ArgumentParser
+
+    p = ArgumentParser(description=doc.splitlines()[0])
     p.add_argument("--systems", nargs="+", default=["double_integrator", "inverted_pendulum"])
-    p.add_argument("--methods", nargs="+", default=["pareto", "linear"])
-    p.add_argument("--samplings", nargs="+", default=["inside", "boundary"])
+    p.add_argument("--methods", nargs="+", choices=METHODS, default=["pareto", "linear"])
+    p.add_argument("--samplings", nargs="+", choices=SAMPLINGS, default=["inside", "boundary"])
     p.add_argument("--out", default=default_out)
     return p
 

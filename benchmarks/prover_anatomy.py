@@ -16,12 +16,11 @@ Neither is used by the prover; they bound what a tighter sound form could reach.
 
 from __future__ import annotations
 
-import argparse
-
 import numpy as np
 
 import certify.prove as prove_module
 from benchmarks.machine import machine, machine_line, write_results
+from pcbf_verify.app.common import ArgumentParser, run_guarded
 from pcbf_verify.checkpoint import load_model
 
 MODELS = ("reports/double_integrator/model.pt", "reports/inverted_pendulum/model.pt")
@@ -155,14 +154,16 @@ def _markdown(info: dict, rows: list) -> str:
 
 
 def main() -> None:
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p = ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--models", nargs="+", default=list(MODELS))
     p.add_argument("--out", default="benchmarks/results")
     args = p.parse_args()
+    for path in args.models:
+        load_model(path)  # a bad model file is one line before the first study, not after it
     info = machine()
     rows = [study(path) for path in args.models]
     write_results(args.out, "prover_anatomy", info, rows, _markdown(info, rows))
 
 
 if __name__ == "__main__":
-    main()
+    raise SystemExit(run_guarded("prover_anatomy", lambda: main() or 0))

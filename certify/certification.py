@@ -25,6 +25,12 @@ from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for, statistic
 from pcbf_verify.errors import InputError
 from pcbf_verify.jsonsafe import json_safe
 
+# Budgets past these are typing mistakes, not runs: they would exhaust memory (the grid's points are held at once)
+# or run for days (1e9 samples is 100 times the committed quadrotor report's), and end in a traceback or a hang.
+MAX_GRID = 10_000  # points per axis of the dense grid
+MAX_STARTS = 1_000_000  # IPOPT starts
+MAX_SAMPLES = 1_000_000_000  # samples of the statistical check, also those epsilon asks for
+
 CONDITION = "c(x) = max over vertices v of U of grad h_theta(x) . (f(x) + g(x) v) + alpha(h_theta(x))"
 
 
@@ -57,10 +63,10 @@ class CertifyOptions:
             raise InputError(f"margin must be a finite number >= 0, got {self.margin!r}")
         if self.margin == 0:
             self.margin = 0.0  # -0.0 passes ">= 0"; no "-0" reaches the claim
-        if int(self.grid) < 2:
-            raise InputError(f"grid resolution must be >= 2, got {self.grid!r}")
-        if int(self.starts) < 0:
-            raise InputError(f"NLP starts must be >= 0, got {self.starts!r}")
+        if not 2 <= int(self.grid) <= MAX_GRID:
+            raise InputError(f"grid resolution must be in 2..{MAX_GRID}, got {self.grid!r}")
+        if not 0 <= int(self.starts) <= MAX_STARTS:
+            raise InputError(f"NLP starts must be in 0..{MAX_STARTS}, got {self.starts!r}")
         if int(self.proof_max_boxes) < 1 or not (self.proof_max_seconds > 0):
             raise InputError("the proof budget needs max boxes >= 1 and max seconds > 0")
         if not (isinstance(self.beta, (int, float)) and 0 < self.beta < 1):
@@ -68,10 +74,15 @@ class CertifyOptions:
         if isinstance(self.statistical_samples, bool) or int(self.statistical_samples) < MIN_SAMPLES:
             raise InputError(f"statistical samples must be >= {MIN_SAMPLES}, got {self.statistical_samples!r}: fewer "
                              "give a PAC bound ln(1/beta)/N that says (almost) nothing")
+        if int(self.statistical_samples) > MAX_SAMPLES:
+            raise InputError(f"statistical samples must be at most {MAX_SAMPLES}, got {self.statistical_samples!r}")
         if self.epsilon is not None:
             if isinstance(self.epsilon, bool) or not (isinstance(self.epsilon, (int, float)) and 0 < self.epsilon < 1):
                 raise InputError(f"epsilon must lie in (0, 1), got {self.epsilon!r}")
             need = samples_for(float(self.epsilon), float(self.beta))
+            if need > MAX_SAMPLES:
+                raise InputError(f"epsilon {self.epsilon:g} at beta {self.beta:g} needs N = {need:.3g} samples, more "
+                                 f"than the {MAX_SAMPLES} a run draws: ask for a larger epsilon")
             if int(self.statistical_samples) < need:
                 raise InputError(
                     f"{int(self.statistical_samples)} samples give eps = ln(1/beta)/N = "

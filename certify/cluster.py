@@ -156,12 +156,29 @@ def _connect(distributed, spec: ClusterSpec):
     except (OSError, TimeoutError) as exc:
         raise InputError(f"cannot reach the Dask scheduler at {address} within {CONNECT_SECONDS:g} s "
                          f"({type(exc).__name__})") from None
+    except Exception as exc:  # noqa: BLE001 - the connection only: any failure is the address's
+        raise _unusable(address, exc) from None
     try:
         client.wait_for_workers(1, timeout=WORKER_WAIT_SECONDS)
     except (OSError, TimeoutError):
         client.close()
         raise InputError(f"the Dask scheduler at {address} has no worker after {WORKER_WAIT_SECONDS:g} s") from None
+    except Exception as exc:  # noqa: BLE001
+        client.close()
+        raise _unusable(address, exc) from None
     return client, None, f"scheduler {address}"
+
+
+def _unusable(address: str, exc: Exception) -> InputError:
+    """A scheduler address that answers but cannot be used, as one line.
+
+    Something else listening on the port (a web server: Dask reads its reply as a frame of exabytes and
+    raises MemoryError), or tls:// without a TLS configuration (TypeError), fails inside distributed's
+    handshake, not with an OSError.
+    """
+    what = " ".join(f"{type(exc).__name__}: {exc}".split())[:160]
+    return InputError(f"cannot use the Dask scheduler at {address}: the handshake failed ({what}); is a Dask "
+                      "scheduler listening there, with this protocol?")
 
 
 @contextmanager

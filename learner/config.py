@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import asdict, dataclass, field
 
 METHODS = ("pareto", "linear")
@@ -9,6 +11,11 @@ SAMPLINGS = ("inside", "boundary")
 VOLUME_DOMAINS = ("S", "C")
 FEASIBILITY_PER = ("S", "C")
 VOLUME_UNITS = ("delta", "network")
+
+
+def _finite(value) -> bool:
+    """Whether value is a finite real number (not a bool, a string or None)."""
+    return isinstance(value, numbers.Real) and not isinstance(value, bool) and math.isfinite(value)
 
 
 @dataclass(frozen=True)
@@ -105,6 +112,15 @@ class TrainConfig:
             raise ValueError("input_homotopy must be >= 1 and 0 < homotopy_fraction <= 1")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
+        # Weights and the band of Omega_beta: a negative weight turns the loss it scales around, NaN or inf poisons
+        # every step (NaN passes no comparison, so each is written as the condition that must hold).
+        if not (_finite(self.lambda_feas) and self.lambda_feas >= 0 and _finite(self.lambda_vol) and self.lambda_vol >= 0):
+            raise ValueError(f"lambda_feas and lambda_vol must be finite and >= 0, got {self.lambda_feas!r} and "
+                             f"{self.lambda_vol!r}")
+        if not _finite(self.eps_lb):  # may be negative: the band's lower edge below beta L_feas
+            raise ValueError(f"eps_lb must be a finite number, got {self.eps_lb!r}")
+        if self.eps_ub is not None and not (_finite(self.eps_ub) and self.eps_ub >= 0):
+            raise ValueError(f"eps_ub must be a finite number >= 0 (or None: adapted), got {self.eps_ub!r}")
         object.__setattr__(self, "hidden", tuple(int(w) for w in self.hidden))
 
     def to_dict(self) -> dict:

@@ -12,6 +12,7 @@ import numpy as np
 import torch
 
 from pcbf_verify.barrier import NeuralBarrier
+from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem
 
 
@@ -35,7 +36,10 @@ class SafeSetPool:
     def __init__(self, system: ControlAffineSystem, size: int, rng: np.random.Generator):
         x = sample_safe_set(system, size, rng)
         if len(x) == 0:
-            raise ValueError(f"no sample of the safe set of '{system.name}' found: is {{h >= 0}} empty?")
+            lo, hi = system.safe_set_bounds()
+            raise InputError(f"system '{system.reference}': no sample of S = {{h >= 0}} found in the trainer's budget of "
+                             f"uniform draws from the box {np.round(lo, 6).tolist()}..{np.round(hi, 6).tolist()}: "
+                             "{h >= 0} is empty, or a tiny part of that box (give the system a safe_box around S)")
         self.system = system
         self.x = x
         lo, hi = system.safe_set_bounds()

@@ -19,6 +19,7 @@ from typing import Any
 
 from certify import run as certify_run  # a module reference: tests stand in for certify_barrier
 from certify.certificate import dumps_certificate
+from certify.certification import MAX_GRID, MAX_SAMPLES, MAX_STARTS  # the budgets CertifyOptions refuses past
 from certify.ci_summary import append_summary, check_summary_path
 from certify.distributed import cluster_checks
 from certify.loop_record import loop_summary, training_events
@@ -60,13 +61,6 @@ The report folder holds certificate.json, appendix.md, appendix.tex, junit.xml a
 it is written atomically and only replaces an earlier report folder.
 Progress bars go to stderr, off when stderr is not a terminal or CI is set.
 """
-
-
-# Budgets past these are typing mistakes, not runs: they would exhaust memory (the grid's points are held at once)
-# or run for days (1e9 samples is 100 times the committed quadrotor report's), and end in a traceback or a hang.
-MAX_GRID = 10_000
-MAX_STARTS = 1_000_000
-MAX_SAMPLES = 1_000_000_000
 
 
 def certify_parser() -> ArgumentParser:

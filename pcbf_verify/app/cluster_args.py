@@ -10,11 +10,9 @@ from __future__ import annotations
 import argparse
 import contextlib
 import os
-from collections.abc import Iterator
 
 from certify.cluster import CONNECT_SECONDS, ClusterSpec, Session, open_session
-from pcbf_verify.app.common import int_at_least, one_line
-from pcbf_verify.errors import InputError
+from pcbf_verify.app.common import int_at_least
 
 # A local cluster is processes on this machine: far more of them than cores only waits (and each takes memory);
 # 100000 of them would take the machine down before the first task.
@@ -43,23 +41,8 @@ def cluster_spec(args: argparse.Namespace) -> ClusterSpec | None:
     return spec
 
 
-@contextlib.contextmanager
-def cluster_session(spec: ClusterSpec | None) -> Iterator[Session | None]:
-    """certify.cluster.open_session, where a scheduler that answers but cannot be used is one line and exit 2.
-
-    Something else listening on the port (a web server: Dask reads its reply as a frame of exabytes and
-    raises MemoryError), or tls:// without a TLS configuration (TypeError), fails inside distributed's
-    handshake, not with the OSError open_session maps; the work inside the session is not guarded here.
-    """
-    with contextlib.ExitStack() as stack:
-        try:
-            session = stack.enter_context(open_session(spec))
-        except InputError:
-            raise
-        except Exception as exc:  # noqa: BLE001 - the connection only: any failure is the address's
-            if spec is None or spec.scheduler is None:
-                raise
-            raise InputError(f"cannot use the Dask scheduler at {spec.scheduler}: the handshake failed "
-                             f"({one_line(f'{type(exc).__name__}: {exc}')[:160]}); is a Dask scheduler listening "
-                             "there, with this protocol?") from None
-        yield session
+def cluster_session(spec: ClusterSpec | None) -> contextlib.AbstractContextManager[Session | None]:
+    """certify.cluster.open_session: a scheduler that cannot be reached, or answers but cannot be used (not a
+    Dask scheduler, tls:// without a TLS configuration), is one line and exit 2; the work inside the session
+    is not guarded here."""
+    return open_session(spec)
