@@ -58,6 +58,11 @@ def test_the_committed_planar_quadrotor_report_is_a_sound_certificate():
     points = np.concatenate([x[barrier.h(x) >= 0], near[barrier.h(near) >= 0]])
     assert len(points) > 3000
     assert np.all(system.true_safe(points))
+    # Any certified set lies in the viability kernel, and in (z, z') the kernel lies in the closed-form kernel of
+    # z'' in [-g, g] (z'' = cos(phi) (u1 + u2) / m - g with u1 + u2 in [0, 2 m g]): braking at g before floor and
+    # ceiling.
+    z, vz = points[:, 1], points[:, 4]
+    assert np.all(np.where(vz < 0, z - vz**2 / (2 * 9.81), 1.5 - z - vz**2 / (2 * 9.81)) >= 0)
     c = _condition(barrier, points)
     assert np.all(c > 0), f"{np.sum(c <= 0)} points of C violate the condition (min c {c.min():.3g})"
     for name in ("appendix.md", "appendix.pdf", "junit.xml", "figures/sets.png"):
