@@ -84,18 +84,20 @@ def training_record(system: ControlAffineSystem, config: SOSConfig, synthesis: S
 
 
 def run_sos(system: ControlAffineSystem, config: SOSConfig, output: Path, rounds: int = 0, seed: int = 0,
-            kernel=None, seconds: float | None = None, verbose: bool = True) -> SOSLoopResult:
+            kernel=None, seconds: float | None = None, verbose: bool = True,
+            loop: LoopConfig | None = None) -> SOSLoopResult:
     """Synthesize (and with rounds > 0 check and adapt), write the model file, return what happened.
 
     (Its parameters are pcbf-train's for the SOS path, as train_cmd passes them: the system, the synthesis settings,
-    the output, and the loop's rounds, seed, kernel, time budget and verbosity, each with run_loop's default.)
+    the output, and the loop's rounds, seed, kernel, time budget and verbosity, each with run_loop's default;
+    ``loop`` holds the checks' settings, e.g. the proof's budget.)
     """
     start = time.perf_counter()
     say = print if verbose else None
     synthesis = synthesize(system, config, say=say)
     result = SOSLoopResult(system, False, output=output, synthesis=synthesis)
     chosen = synthesis.barrier
-    loop = LoopConfig()
+    loop = loop or LoopConfig()
     k = synthesis.figures["best_round"]
     best = None
     for r in range(rounds):

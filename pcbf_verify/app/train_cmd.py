@@ -157,6 +157,10 @@ def build_parser():
     p.add_argument("--eps-ub", type=_nonnegative_float, default=d.eps_ub)
     p.add_argument("--rounds", type=_nonnegative_int, default=0, help="learn-verify rounds (0: train only)")
     p.add_argument("--loop-seconds", type=_positive_float, default=None, help="time budget of the loop (with --rounds)")
+    p.add_argument("--proof-boxes", type=int_at_least(1, 10**9), default=None,
+                   help=f"box budget of each round's interval proof (default {LoopConfig.proof_max_boxes}, with --rounds)")
+    p.add_argument("--proof-seconds", type=_positive_float, default=None,
+                   help=f"time backstop of each round's proof (default {LoopConfig.proof_max_seconds:g} s, with --rounds)")
     p.add_argument("--resume", action="store_true", help="continue the loop from the model file's last saved round")
     add_kernel_arguments(p)  # the loop's per-round coverage (--rounds)
     # Only the loop's checks are coarse tasks: training is one sequence of small gradient steps (no task to hand out).
@@ -164,6 +168,12 @@ def build_parser():
                           "itself stays in this process: its gradient steps are sequential)")
     p.add_argument("--quiet", action="store_true", help="no progress bar, no per-round lines")
     return p
+
+
+def _proof_budget(args) -> dict:
+    """The LoopConfig fields that --proof-boxes and --proof-seconds set (none: the loop's defaults)."""
+    given = {"proof_max_boxes": args.proof_boxes, "proof_max_seconds": args.proof_seconds}
+    return {key: value for key, value in given.items() if value is not None}
 
 
 def _sos_degree(text: str) -> int:
@@ -188,7 +198,7 @@ def _run_sos(args, system, output: Path) -> int:
     kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet) if args.rounds > 0 else None
     try:
         result = run_sos(system, config, output, rounds=args.rounds, seed=args.seed, kernel=kernel,
-                         seconds=args.loop_seconds, verbose=not args.quiet)
+                         seconds=args.loop_seconds, verbose=not args.quiet, loop=LoopConfig(**_proof_budget(args)))
     except SynthesisError as exc:
         print(f"pcbf-train: {exc}", flush=True)
         return 1
@@ -284,6 +294,8 @@ def run(argv=None) -> int:
         raise InputError(f"--param {twice[0]} is given more than once")
     if args.rounds == 0 and not args.resume and args.loop_seconds is not None:
         raise InputError("--loop-seconds is the learn-verify loop's budget: add --rounds N")
+    if args.rounds == 0 and not args.resume and (args.proof_boxes is not None or args.proof_seconds is not None):
+        raise InputError("--proof-boxes and --proof-seconds are the learn-verify loop's proof budget: add --rounds N")
     _limit_torch_threads()
     system = get_system(args.system, dict(args.param))
     output = Path(args.output)
@@ -301,7 +313,7 @@ def run(argv=None) -> int:
     _check_network(system, config)
     if args.rounds > 0 or args.resume:
 
-        loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds)
+        loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds, **_proof_budget(args))
         kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet)
         with cluster_session(spec) as session:  # None without --workers/--scheduler: the checks run here
             checks = functools.partial(round_checks, kernel=kernel, run=cluster_checks(session))

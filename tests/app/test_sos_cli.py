@@ -51,3 +51,16 @@ def test_sos_iterations_bound_the_alternation(tmp_path):
         assert code == 0
         training = load_model(model, system=get_system(SYSTEM)).training
         assert training["iterations"] == rounds and training["sos"]["rounds"] == rounds
+
+
+def test_the_loops_proof_budget_comes_from_the_command_line(tmp_path, capsys):
+    """--proof-boxes sets each round's proof budget: one box cannot decide the scalar's proof, the default can."""
+    model = tmp_path / "tight.pt"
+    code = train_cmd.main([SYSTEM, "--method", "sos", "--degree", "2", "--rounds", "1", "--proof-boxes", "1",
+                           "-o", str(model), "--quiet"])
+    assert code == 1 and "certified" not in capsys.readouterr().out.replace("not certified", "")
+    tries = load_model(model, system=get_system(SYSTEM)).training["tries"]
+    assert [t["proof"] for t in tries] == ["inconclusive"]
+    # Without --rounds there is no loop to budget: one line, exit 2.
+    assert train_cmd.main([SYSTEM, "--method", "sos", "--proof-seconds", "5", "-o", str(model)]) == 2
+    assert "add --rounds N" in capsys.readouterr().err
