@@ -20,7 +20,7 @@ from certify.bib import BIB_NAME, bib_text, tex_bibliography
 from certify.certificate import SCHEMA_TAG, CertificateError, certificate_dict, dumps_certificate, validate_certificate
 from certify.junit import junit_xml
 from certify.render import FIGURE_DIR, cited_keys
-from pcbf_verify.checkpoint import atomic_write_bytes
+from pcbf_verify.checkpoint import atomic_write_bytes, nearest_writable_folder
 from pcbf_verify.errors import InputError
 
 REPORT_FILES = ("certificate.json", "appendix.md", "appendix.tex", "appendix_standalone.tex", BIB_NAME, "junit.xml",
@@ -55,12 +55,7 @@ def check_out_dir(path: Path) -> Path:
             raise InputError(f"{path}: exists and is not a report folder; choose another --out")
         if not is_report_folder(path):
             raise InputError(f"{path}: is a folder that is not a pcbf-verify report; refusing to overwrite it")
-    parent = path.absolute().parent
-    existing = next((a for a in [parent, *parent.parents] if a.exists()), None)
-    if existing is not None and not existing.is_dir():
-        raise InputError(f"{existing}: is not a folder, so {path} cannot be created")
-    if existing is not None and not os.access(existing, os.W_OK):
-        raise InputError(f"{existing}: no permission to write the report folder there")
+    nearest_writable_folder(path, "the report folder")
     return path
 
 

@@ -91,6 +91,18 @@ def model_payload(barrier: NeuralBarrier, training: dict, history: dict, extra: 
     return _with_extra(payload, extra, REQUIRED_KEYS)
 
 
+def nearest_writable_folder(path: Path, what: str) -> Path | None:
+    """The nearest existing folder above ``path`` (None: none exists), or InputError (one line) when it is not a
+    folder or not writable: missing folders are created when ``what`` (e.g. "the report folder") is written."""
+    parent = Path(path).absolute().parent
+    existing = next((a for a in [parent, *parent.parents] if a.exists()), None)
+    if existing is not None and not existing.is_dir():
+        raise InputError(f"{existing}: is not a folder, so {what} cannot be written")
+    if existing is not None and not os.access(existing, os.W_OK):
+        raise InputError(f"{existing}: no permission to write {what} there")
+    return existing
+
+
 def atomic_write_bytes(path: Path, writer) -> None:
     """Write through a temporary file in the same folder, then rename: never a half-written file."""
     path = Path(path)

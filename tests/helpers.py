@@ -5,6 +5,8 @@ from __future__ import annotations
 import datetime
 import math
 import platform
+import socket
+import threading
 
 import casadi
 import casadi as ca
@@ -167,3 +169,25 @@ class HandCertification:
                          "numpy": np.__version__, "torch": torch.__version__, "casadi": casadi.__version__},
             "created": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         }
+
+
+def not_a_scheduler() -> tuple[socket.socket, int]:
+    """A TCP server that answers like a web server (what a mistyped port often reaches)."""
+    server = socket.socket()
+    server.bind(("127.0.0.1", 0))
+    server.listen(8)
+
+    def serve():
+        while True:
+            try:
+                conn, _ = server.accept()
+            except OSError:
+                return
+            with conn:
+                try:
+                    conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 3)
+                except OSError:
+                    pass
+
+    threading.Thread(target=serve, daemon=True).start()
+    return server, server.getsockname()[1]

@@ -11,6 +11,7 @@ import traceback
 from pathlib import Path
 from typing import Callable
 
+from pcbf_verify.checkpoint import nearest_writable_folder
 from pcbf_verify.errors import InputError
 from pcbf_verify.groundtruth import kernel_choice
 from pcbf_verify.terminal import show_progress
@@ -83,12 +84,7 @@ def check_output_file(path: Path) -> Path:
     if path.exists() and not path.is_file():
         raise InputError(f"{path}: exists and is not a regular file")
     parent = path.absolute().parent
-    existing = next((a for a in [parent, *parent.parents] if a.exists()), None)
-    if existing is not None and not existing.is_dir():
-        raise InputError(f"{existing}: is not a folder, so {path} cannot be written")
-    if existing is not None and not os.access(existing, os.W_OK):
-        raise InputError(f"{existing}: no permission to write {path} there")
-    if existing == parent:  # the folder is there: try it (a read-only mount, /proc, or root on a foreign file system)
+    if nearest_writable_folder(path, str(path)) == parent:  # the folder is there: try it (a read-only mount, /proc, or root on a foreign file system)
         try:
             fd, probe = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".probe", dir=parent)
             os.close(fd)

@@ -13,11 +13,9 @@ import functools
 import hashlib
 import importlib
 import os
-import socket
 import subprocess
 import sys
 import textwrap
-import threading
 from pathlib import Path
 
 import pytest
@@ -30,6 +28,7 @@ from pcbf_verify.app import train_cmd
 from pcbf_verify.app.certify_cmd import certify_main, certify_options, certify_parser
 from pcbf_verify.errors import InputError
 from pcbf_verify.groundtruth import hj
+from tests.helpers import not_a_scheduler
 
 REPO = Path(__file__).resolve().parents[2]
 MODEL = REPO / "reports" / "double_integrator" / "model.pt"
@@ -327,34 +326,12 @@ def test_summary_may_not_be_the_model_file_or_inside_the_report(tmp_path, capsys
     assert hashlib.sha256(model.read_bytes()).hexdigest() == digest and list(out.iterdir()) == []
 
 
-def _not_a_scheduler() -> tuple[socket.socket, int]:
-    """A TCP server that answers like a web server (what a mistyped port often reaches)."""
-    server = socket.socket()
-    server.bind(("127.0.0.1", 0))
-    server.listen(8)
-
-    def serve():
-        while True:
-            try:
-                conn, _ = server.accept()
-            except OSError:
-                return
-            with conn:
-                try:
-                    conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 3)
-                except OSError:
-                    pass
-
-    threading.Thread(target=serve, daemon=True).start()
-    return server, server.getsockname()[1]
-
-
 @pytest.mark.parametrize("protocol", ["tcp", "tls"])
 def test_a_scheduler_address_that_is_not_a_dask_scheduler_is_one_line(tmp_path, protocol):
     # was: exit 4, MemoryError ("Unable to allocate 3.07 EiB": the HTTP reply read as a frame length) for tcp://,
     # TypeError (no TLS configuration) for tls://
     pytest.importorskip("distributed")
-    server, port = _not_a_scheduler()
+    server, port = not_a_scheduler()
     env = {**os.environ, "CI": "1", "PYTHONPATH": str(REPO) + os.pathsep + os.environ.get("PYTHONPATH", "")}
     try:
         run = subprocess.run(

@@ -13,10 +13,8 @@ import dataclasses
 import functools
 import os
 import runpy
-import socket
 import subprocess
 import sys
-import threading
 import warnings
 from pathlib import Path
 
@@ -31,6 +29,7 @@ from learner.sampling import SafeSetPool
 from pcbf_verify import get_system
 from pcbf_verify.app.certify_cmd import MAX_GRID, MAX_SAMPLES, MAX_STARTS  # pcbf-certify's bounds
 from pcbf_verify.errors import InputError
+from tests.helpers import not_a_scheduler
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -38,34 +37,12 @@ REPO = Path(__file__).resolve().parents[2]
 # --- 1. certify.cluster: a scheduler address that answers but is not a Dask scheduler -----------------------------
 
 
-def _not_a_scheduler() -> tuple[socket.socket, int]:
-    """A TCP server that answers like a web server (what a mistyped port often reaches)."""
-    server = socket.socket()
-    server.bind(("127.0.0.1", 0))
-    server.listen(8)
-
-    def serve():
-        while True:
-            try:
-                conn, _ = server.accept()
-            except OSError:
-                return
-            with conn:
-                try:
-                    conn.sendall(b"HTTP/1.1 400 Bad Request\r\nContent-Length: 0\r\n\r\n" * 3)
-                except OSError:
-                    pass
-
-    threading.Thread(target=serve, daemon=True).start()
-    return server, server.getsockname()[1]
-
-
 @pytest.mark.parametrize("protocol", ["tcp", "tls"])
 def test_open_session_refuses_a_server_that_is_not_a_dask_scheduler(protocol):
     # was: MemoryError (the HTTP reply read as a frame of exabytes) for tcp://, TypeError (no TLS configuration) for
     # tls://, out of certify.cluster.open_session; only pcbf-certify's and pcbf-train's own wrapper caught them.
     pytest.importorskip("distributed")
-    server, port = _not_a_scheduler()
+    server, port = not_a_scheduler()
     try:
         with pytest.raises(InputError, match=r"^cannot use the Dask scheduler at .*: the handshake failed") as info:
             with open_session(ClusterSpec(scheduler=f"{protocol}://127.0.0.1:{port}")):
