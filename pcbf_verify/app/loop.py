@@ -158,8 +158,8 @@ def round_checks(barrier, loop: LoopConfig, seed: int, kernel=None, run: Checks 
     if not found:
         proof = run.prove(barrier, margin=loop.margin, max_seconds=loop.proof_max_seconds, max_boxes=loop.proof_max_boxes)
         found = list(proof.counterexamples)
-        if proof.status == "passed":
-            edge = run.prove_edge(barrier)
+        if proof.status == "passed":  # the edge proof has the proof's budget, as in pcbf-certify
+            edge = run.prove_edge(barrier, max_seconds=loop.proof_max_seconds, max_boxes=loop.proof_max_boxes)
             found += list(edge.counterexamples)
     return grid, nlp, proof, edge, found
 

@@ -64,3 +64,27 @@ def test_the_loops_proof_budget_comes_from_the_command_line(tmp_path, capsys):
     # Without --rounds there is no loop to budget: one line, exit 2.
     assert train_cmd.main([SYSTEM, "--method", "sos", "--proof-seconds", "5", "-o", str(model)]) == 2
     assert "add --rounds N" in capsys.readouterr().err
+
+
+def test_the_loops_edge_proof_has_the_proofs_budget():
+    """round_checks gives the edge proof the loop's proof budget, as pcbf-certify does (the planar quadrotor's
+    edge needs 233 954 boxes, past the edge's own default of 200 000)."""
+    from certify.results import CheckResult
+    from certify.run import Checks
+    from pcbf_verify.app.loop import LoopConfig, round_checks
+
+    seen = {}
+
+    def passed(name):
+        return CheckResult(name, "passed", "stand-in", 0.0)
+
+    def prove_edge(barrier, **budget):
+        seen.update(budget)
+        return passed("edge")
+
+    run = Checks(grid=lambda barrier, **kw: passed("grid"), nlp=lambda barrier, **kw: passed("nlp"),
+                 prove=lambda barrier, **kw: passed("proof"), prove_edge=prove_edge)
+    loop = LoopConfig(proof_max_boxes=12_345_678, proof_max_seconds=456.0)
+    *_, edge, found = round_checks(object(), loop, seed=0, run=run)
+    assert edge.status == "passed" and not found
+    assert seen == {"max_boxes": 12_345_678, "max_seconds": 456.0}
