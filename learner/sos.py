@@ -338,7 +338,8 @@ class SynthesisError(RuntimeError):
 @dataclass
 class SOSResult:
     barrier: PolynomialBarrier  # the round's with the largest set (figures["best_round"])
-    history: dict  # per alternation round: objective, eps, fraction of S's grid with b >= 0, seconds
+    history: dict  # per alternation round: objective, eps, the set's share of the safe box (fraction_of_S: the grid's
+    # where it resolves the set, else the rays'; both as fraction_grid, fraction_rays), points_from, seconds
     figures: dict  # SDP sizes (largest step), solver seconds, total seconds, degrees, where S came from
     iterates: list  # b of every round (Poly), the start first: larger eps, smaller sets, toward the start
     fmap: FeatureMap
