@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import functools
 import time
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -302,6 +303,9 @@ def run(argv=None) -> int:
     if output.exists() and output.is_dir():
         raise InputError(f"{output}: is a directory")
     check_output_file(output)  # a folder that cannot hold the model file fails now, not after the training
+    if output.is_file() and output.stat().st_size > 0 and not args.resume and not zipfile.is_zipfile(output):
+        # A model file is a torch zip archive: anything else there (a README typed after -o) is not overwritten.
+        raise InputError(f"{output}: exists and is not a model file; choose another -o (it is not overwritten)")
     spec = cluster_spec(args)  # --workers 0, both flags or a malformed address: one line, before any training
     if args.method == "sos":
         if spec is not None:

@@ -434,3 +434,20 @@ def test_empty_or_folder_paths_are_one_line(tmp_path, capsys, monkeypatch, argv)
     code = certify_main([str(model) if a == "MODEL" else a for a in argv] + FAST)
     assert code == 2 and "path" in one_error_line(capsys, "pcbf-certify")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["m.pt"]
+
+
+def test_pcbf_train_does_not_overwrite_a_file_that_is_not_a_model(tmp_path, capsys):
+    # was: `pcbf-train double_integrator -o README.md` trained, then replaced the README with a model file
+    notes = tmp_path / "README.md"
+    notes.write_text("keep me\n")
+    code, line = train(["double_integrator", "--iterations", "2", "-o", str(notes)], capsys)
+    assert code == 2 and "is not a model file" in line and notes.read_text() == "keep me\n"
+    # A model file there is overwritten (a second run to the same path), and so is an empty file.
+    model = tmp_path / "m.pt"
+    for _ in range(2):
+        assert train_cmd.main(["double_integrator", "--iterations", "2", "--init-iterations", "0",
+                               "--final-iterations", "0", "-o", str(model), "--quiet"]) == 0
+    empty = tmp_path / "empty.pt"
+    empty.touch()
+    assert train_cmd.main(["double_integrator", "--iterations", "2", "--init-iterations", "0",
+                           "--final-iterations", "0", "-o", str(empty), "--quiet"]) == 0
