@@ -174,8 +174,10 @@ def barrier_bounds(
     if mean_value and condition:
         # The same forms for inputs between the vertices (constant on the box): lb max_v c_v >= lb c_u.
         mixed_box, mixed_mid = with_inputs_between(box, at_mid)
-        mixed = _mean_value(mixed_mid["c_v"], mixed_box["grad_c_v"], dx[:, None, :])
-        c_lower = np.maximum(c_lower, np.max(mixed.lo, axis=1))
+        k = at_mid["c_v"].shape[-1]  # the vertices' own mean-value forms are in c_v already
+        if mixed_mid["c_v"].shape[-1] > k:
+            mixed = _mean_value(mixed_mid["c_v"][:, k:], mixed_box["grad_c_v"][:, k:], dx[:, None, :])
+            c_lower = np.maximum(c_lower, np.max(mixed.lo, axis=1))
     c_in_set = None
     if condition and level is not None:
         c_in_set = c_lower
