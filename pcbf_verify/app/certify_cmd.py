@@ -21,12 +21,13 @@ from certify import run as certify_run  # a module reference: tests stand in for
 from certify.certificate import dumps_certificate
 from certify.certification import MAX_GRID, MAX_SAMPLES, MAX_STARTS  # the budgets CertifyOptions refuses past
 from certify.ci_summary import append_summary, check_summary_path
+from certify.cluster import open_session
 from certify.distributed import cluster_checks
 from certify.loop_record import loop_summary, training_events
 from certify.report import check_out_dir, report_certificate, write_report
 from certify.run import Certification, CertifyOptions
 from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for
-from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_session, cluster_spec
+from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
 from pcbf_verify.app.common import (
     ArgumentParser,
     add_kernel_arguments,
@@ -287,7 +288,7 @@ def _certify(argv: list[str] | None) -> int:
     spec = cluster_spec(args)  # a malformed address or --workers 0 fails here, before the long run
     progress = Progress(show_progress(args.quiet))
     try:
-        with cluster_session(spec) as session:  # an unreachable scheduler is one line and exit 2
+        with open_session(spec) as session:  # an unreachable scheduler is one line and exit 2
             checks = cluster_checks(session, nlp_starts=options.starts)
             certification = certify_run.certify_barrier(loaded.barrier, options, model_info=info, progress=progress,
                                                         checks_used=checks)

@@ -8,10 +8,9 @@ exit 2; an unreachable scheduler is one line and exit 2 after certify.cluster.CO
 from __future__ import annotations
 
 import argparse
-import contextlib
 import os
 
-from certify.cluster import CONNECT_SECONDS, ClusterSpec, Session, open_session
+from certify.cluster import CONNECT_SECONDS, ClusterSpec
 from pcbf_verify.app.common import int_at_least
 
 # A local cluster is processes on this machine: far more of them than cores only waits (and each takes memory);
@@ -40,9 +39,3 @@ def cluster_spec(args: argparse.Namespace) -> ClusterSpec | None:
     spec.validate()
     return spec
 
-
-def cluster_session(spec: ClusterSpec | None) -> contextlib.AbstractContextManager[Session | None]:
-    """certify.cluster.open_session: a scheduler that cannot be reached, or answers but cannot be used (not a
-    Dask scheduler, tls:// without a TLS configuration), is one line and exit 2; the work inside the session
-    is not guarded here."""
-    return open_session(spec)

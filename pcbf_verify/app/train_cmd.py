@@ -11,12 +11,13 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from certify.cluster import open_session
 from certify.distributed import cluster_checks
 from learner.rate import default_gamma
 from learner.sampling import sample_safe_set
 from learner.sos import SOSConfig, SynthesisError
 from learner.train import TrainConfig, Trainer
-from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_session, cluster_spec
+from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
 from pcbf_verify.app.common import (
     ArgumentParser,
     add_kernel_arguments,
@@ -319,7 +320,7 @@ def run(argv=None) -> int:
 
         loop = LoopConfig(rounds=max(args.rounds, 1), seconds=args.loop_seconds, **_proof_budget(args))
         kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet)
-        with cluster_session(spec) as session:  # None without --workers/--scheduler: the checks run here
+        with open_session(spec) as session:  # None without --workers/--scheduler: the checks run here
             checks = functools.partial(round_checks, kernel=kernel, run=cluster_checks(session))
             result = run_loop(system, config, loop, output, resume=args.resume, verbose=not args.quiet, kernel=kernel,
                               checks=checks)
