@@ -29,7 +29,7 @@ from pcbf_verify.app.train_cmd import SEED_MAX
 from pcbf_verify.errors import InputError
 
 SYSTEMS = ["double_integrator", "inverted_pendulum", "pendulum_lqr", "dubins_car"]
-ROUNDS = 15  # the loop stops at its first certificate (then scale checks), so rounds past it cost only uncertified runs
+ROUNDS = 15  # rounds until the first certificate (then growth rounds and scale checks): more cost only uncertified runs
 ROOT = Path(__file__).resolve().parent.parent
 
 
@@ -51,8 +51,13 @@ def run_one(system: str, seed: int, rounds: int, folder: Path) -> dict:
     row = {"system": system, "seed": seed, "command": " ".join(command[1:]).replace(str(ROOT) + "/", ""),
            "exit_code": proc.returncode, "seconds": round(seconds, 1),
            "summary": proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr.strip()[-300:]}
+    return {**row, **model_record(model, proc.returncode)}
+
+
+def model_record(model: Path, exit_code: int) -> dict:
+    """What the loop recorded in the model file: the best certified round (else the last) and the first certificate."""
     if not model.exists():
-        return {**row, "certified": False, "error": "no model file written"}
+        return {"certified": False, "error": "no model file written"}
     payload = torch.load(model, weights_only=True)
     loop = payload.get("loop", {})
     rounds_done = loop.get("rounds", [])
@@ -60,9 +65,10 @@ def run_one(system: str, seed: int, rounds: int, folder: Path) -> dict:
     best = max(certified, key=lambda r: r["area_C"]) if certified else (rounds_done[-1] if rounds_done else {})
     history = payload.get("history", {})
     training = payload.get("training", {})
-    row.update({
-        "certified": bool(certified) and proc.returncode == 0,
-        "level": "sound" if certified and proc.returncode == 0 else None,
+    first = certified[0] if certified else {}
+    return {
+        "certified": bool(certified) and exit_code == 0,
+        "level": "sound" if certified and exit_code == 0 else None,
         "rounds": sum(r.get("kind", "round") == "round" for r in rounds_done),
         "scale_checks": sum(r.get("kind", "round") != "round" for r in rounds_done),
         "certified_round": best.get("round") if certified else None,
@@ -76,8 +82,10 @@ def run_one(system: str, seed: int, rounds: int, folder: Path) -> dict:
         "collapses": history.get("collapses", []),
         "restarts": history.get("restarts", []),
         "adapted": training.get("adapted"),
-    })
-    return row
+        # the first certificate, before the growth rounds and the scale checks
+        "first_certified_round": first.get("round"),
+        "first_certified_coverage": first.get("coverage"),
+    }
 
 
 def summarize(rows: list[dict]) -> list[dict]:
@@ -114,8 +122,9 @@ def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str
         "form where the system has one, else the HJ kernel (`--kernel hj`, 41³ grid, see docs/training.md for how it",
         "was computed and its convergence).",
         "",
-        "| system | seed | verdict | certified in | coverage | leak vol(C \\ K) | rounds | time | proof | collapses / restarts |",
-        "|---|---|---|---|---|---|---|---|---|---|",
+        "| system | seed | verdict | first certificate | certified in | coverage | leak vol(C \\ K) | rounds | time | proof "
+        "| collapses / restarts |",
+        "|---|---|---|---|---|---|---|---|---|---|---|",
     ]
     for r in rows:
         verdict = "certified (sound)" if r.get("certified") else f"not certified (exit {r.get('exit_code')})"
@@ -125,7 +134,9 @@ def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str
         events = f"{len(r.get('collapses') or [])} / {len(r.get('restarts') or [])}"
         leak = "—" if r.get("leak") is None else f"{r['leak']:.3f}"
         proof = "—" if r.get("proof_seconds") is None else f"{r['proof_seconds']:.1f} s"
-        lines.append(f"| {r['system']} | {r['seed']} | {verdict} | {where} | {_pct(r.get('coverage'))} | {leak} "
+        first = "—" if r.get("first_certified_round") is None else \
+            f"round {r['first_certified_round']}, {_pct(r.get('first_certified_coverage'))}"
+        lines.append(f"| {r['system']} | {r['seed']} | {verdict} | {first} | {where} | {_pct(r.get('coverage'))} | {leak} "
                      f"| {r.get('rounds', '—')} | {r['seconds']:.0f} s | {proof} | {events} |")
     lines += ["", "| system | certified | coverage min | coverage median | time min / median / max |", "|---|---|---|---|---|"]
     for s in summary:

@@ -63,7 +63,14 @@ class LoopConfig:
     margin_growth: float = 1.1
     late_margin_growth: float = 1.25
     slow_margin_rounds: int = 7
-    expand_iterations: int = 0  # after a certified round: Pareto steps that try to grow C (0: stop at the first certificate)
+    # After the first certificate, growth rounds: Pareto steps from each certified network (its volume band lowered by
+    # expand_eps_factor) then the round's checks, a refuted one fine-tuned as before; the best certified network is kept,
+    # so they never lose the certificate or shrink the certified set.  They stop after grow_rounds, or once
+    # grow_patience rounds have passed since the best certified one.  Measured (docs/training.md, eleventh session):
+    # pendulum_lqr seed 4 from 89.3 % of the kernel to 92.3 %.
+    grow_rounds: int = 12
+    grow_patience: int = 3
+    expand_iterations: int = 300  # Pareto steps of each expansion (0: no growth rounds)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
     grow_scales: tuple = (0.98, 0.99, 0.995)  # after the certificate: output scales s < 1 tried, largest C first
     grow_passes: int = 3  # ... again on the scaled network while the smallest scale certifies, at most this often
@@ -75,7 +82,8 @@ class LoopConfig:
             raise ValueError("rounds >= 1, fast_grid >= 2, starts >= 0 and finetune_iterations >= 1 are required")
         if not (self.margin_growth >= 1 and self.late_margin_growth >= 1):
             raise ValueError("margin_growth and late_margin_growth must be >= 1")
-        for name in ("slow_margin_rounds", "finetune_check_every", "finetune_min_iterations", "grow_passes"):
+        for name in ("slow_margin_rounds", "finetune_check_every", "finetune_min_iterations", "grow_passes", "grow_rounds",
+                     "grow_patience", "expand_iterations"):
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0")
@@ -102,6 +110,7 @@ class RoundRecord:
     kind: str = "round"  # "round": the network as trained; "scale s": its output layer times s (see _grow_by_scaling)
     proof_seconds: float | None = None  # the proof's own time (None: it did not run)
     finetune_steps: int = 0  # the steps of the fine-tune after this round (0: none; fewer than configured: stopped early)
+    expand_steps: int = 0  # the Pareto steps of the expansion after this certified round (0: none)
 
 
 @dataclass
@@ -282,6 +291,8 @@ def run_loop(
             break
         if _round(run, index):
             break
+    if run.best is not None and not run.out_of_time():
+        _grow(run)
     if run.best is None and run.records:
         _diagnose_shrinking(run)
     result_barrier = trainer.barrier
@@ -291,7 +302,7 @@ def run_loop(
 
 
 def _round(run: _LoopRun, index: int) -> bool:
-    """One round: check the trainer's network, feed what was found back (or grow a certified set); True: stop."""
+    """One round: check the trainer's network and, if refuted, fine-tune on what was found; True: certified."""
     trainer, loop, system = run.trainer, run.loop, run.trainer.system
     t0 = time.perf_counter()
     barrier = trainer.barrier
@@ -299,9 +310,7 @@ def _round(run: _LoopRun, index: int) -> bool:
     checked_state = {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()}
     run.checked = checked_state
     run.best = _kept_best(run.best, record, checked_state)
-    if certified and loop.expand_iterations > 0:
-        _expand(trainer, loop, run.verbose, index)
-    elif not certified:
+    if not certified:
         hard = [np.array([c.x for c in found])] if found else []
         if proof is not None and proof.status == "inconclusive":
             hard.append(_box_centres(proof.artifacts.get("undecided")))
@@ -322,11 +331,29 @@ def _round(run: _LoopRun, index: int) -> bool:
     run.records.append(record)
     _say_round(run.verbose, record)
     _save(run, checked_state)
-    if certified and loop.expand_iterations == 0:
-        if not run.out_of_time():
-            _grow_by_scaling(run)
-        return True
-    return False
+    return certified
+
+
+def _grow(run: _LoopRun) -> None:
+    """After the first certificate: the growth rounds (``LoopConfig.grow_rounds``), then output scaling of the best.
+
+    Each growth round starts from an expansion of the last certified network, or from the fine-tune of a refuted
+    expansion; the best certified network (largest area of C) is what the file holds throughout, so growing
+    never loses the certificate.  The scaling then starts from that best network.
+    """
+    loop, trainer = run.loop, run.trainer
+    if loop.grow_rounds > 0 and loop.expand_iterations > 0:
+        first = run.records[-1].round + 1
+        for index in range(first, first + loop.grow_rounds):
+            last = run.records[-1]
+            if run.out_of_time() or last.round - run.best["round"] >= loop.grow_patience:
+                break
+            if last.certified:  # (a refuted round has been fine-tuned already)
+                last.expand_steps = _expand(trainer, loop, run.verbose, last.round)
+            _round(run, index)
+        trainer.barrier.mlp.load_state_dict(run.best["state_dict"])
+    if not run.out_of_time():
+        _grow_by_scaling(run)
 
 
 def _diagnose_shrinking(run: _LoopRun) -> None:
@@ -457,12 +484,12 @@ def _grow_by_scaling(run: _LoopRun) -> None:
             return
 
 
-def _expand(trainer: Trainer, loop: LoopConfig, verbose: bool, index: int) -> None:
-    """Try to grow a certified set: lower the volume band and take Pareto steps (the next round checks)."""
+def _expand(trainer: Trainer, loop: LoopConfig, verbose: bool, index: int) -> int:
+    """Try to grow a certified set: lower the volume band and take Pareto steps (the next round checks); return the steps."""
     if trainer.eps_ub is not None:
         trainer.eps_ub *= loop.expand_eps_factor
         trainer.eps_lb *= loop.expand_eps_factor
-    _train_steps(trainer, "pareto", loop.expand_iterations, verbose, f"round {index} expand")
+    return _train_steps(trainer, "pareto", loop.expand_iterations, verbose, f"round {index} expand")
 
 
 def _resume(output: Path, system: ControlAffineSystem, config: TrainConfig):

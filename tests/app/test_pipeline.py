@@ -88,7 +88,8 @@ def test_best_certified_model_is_never_replaced_by_a_worse_one(tmp_path):
     snapshots = []
     checks = _fake_checks(iter([(True, 50.0), (True, 40.0), (False, 55.0)]), snapshots)
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
-    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, finetune_iterations=5, expand_iterations=5),
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, finetune_iterations=5, expand_iterations=5,
+                                                             grow_rounds=2, grow_scales=()),
                       tmp_path / "m.pt", verbose=False, checks=checks)
     assert result.certified
     for got, want in zip(_weights(result.barrier), snapshots[0]):
@@ -157,7 +158,7 @@ def test_growth_by_scaling_keeps_the_first_scale_that_certifies(tmp_path):
     seen = []
     checks = _fake_checks(iter([(True, 50.0), (False, 53.0), (True, 52.0)]), seen)
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
-    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.95, 0.9, 0.99)),
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_rounds=0, grow_scales=(0.95, 0.9, 0.99)),
                       tmp_path / "m.pt", verbose=False, checks=checks)
     assert [(r.kind, r.certified) for r in result.rounds] == [("round", True), ("scale 0.9", False), ("scale 0.95", True)]
     assert [r.round for r in result.rounds] == [0, 1, 2]
@@ -179,7 +180,7 @@ def test_growth_by_scaling_tries_again_while_the_smallest_scale_certifies(tmp_pa
     seen = []
     checks = _fake_checks(iter([(True, 50.0), (True, 52.0), (False, 55.0), (True, 54.0)]), seen)
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
-    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.95, 0.9)),
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_rounds=0, grow_scales=(0.95, 0.9)),
                       tmp_path / "m.pt", verbose=False, checks=checks)
     assert [(r.kind, r.certified) for r in result.rounds] == [
         ("round", True), ("scale 0.9", True), ("scale 0.81", False), ("scale 0.855", True)]
@@ -189,7 +190,7 @@ def test_growth_by_scaling_tries_again_while_the_smallest_scale_certifies(tmp_pa
     assert saved.payload["loop"]["best"]["round"] == 3
     assert torch.allclose(_weights(saved.barrier)[-2], 0.855 * w_last)
     once = _fake_checks(iter([(True, 50.0), (True, 52.0)]), [])
-    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.9,),
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_rounds=0, grow_scales=(0.9,),
                                                              grow_passes=1), tmp_path / "n.pt", verbose=False, checks=once)
     assert [r.kind for r in result.rounds] == ["round", "scale 0.9"]  # one pass only
     with pytest.raises(ValueError):
@@ -217,7 +218,7 @@ def test_growth_by_scaling_never_replaces_the_certificate_with_a_refuted_try(tmp
     seen = []
     checks = _fake_checks(iter([(True, 50.0), (False, 53.0), (False, 52.0)]), seen)
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
-    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_scales=(0.9, 0.95)),
+    result = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=3, fast_grid=10, starts=1, grow_rounds=0, grow_scales=(0.9, 0.95)),
                       tmp_path / "m.pt", verbose=False, checks=checks)
     assert result.certified and len(result.rounds) == 3
     saved = load_model(tmp_path / "m.pt")
@@ -232,7 +233,7 @@ def test_a_run_interrupted_during_the_scale_checks_resumes_and_keeps_the_certifi
     """Round 0 certifies, the first scale check is interrupted; the resumed run re-checks and grows from the certified network."""
     system = get_system("double_integrator")
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
-    loop = dict(rounds=2, fast_grid=10, starts=1, grow_scales=(0.98, 0.99))
+    loop = dict(rounds=2, fast_grid=10, starts=1, grow_rounds=0, grow_scales=(0.98, 0.99))
     seen = []
     first = _fake_checks(iter([(True, 50.0)]), seen)
     calls = iter([first])
@@ -258,3 +259,46 @@ def test_a_run_interrupted_during_the_scale_checks_resumes_and_keeps_the_certifi
     held = load_model(tmp_path / "m.pt")
     assert held.payload["loop"]["best"]["round"] == 3
     assert torch.allclose(_weights(held.barrier)[-2], 0.99 * certified[-2])
+
+
+def test_growth_rounds_keep_the_largest_certified_set_and_stop_when_it_stops_growing(tmp_path):
+    """Round 0 certifies; growth rounds expand each certified network and fine-tune refuted ones. Round 2 certifies
+    a larger set (kept), rounds 3-6 do not beat it, so the patience of 4 rounds ends the growth after round 6;
+    the scale check then starts from round 2's network."""
+    system = get_system("double_integrator")
+    seen = []
+    outcomes = [(True, 50.0), (False, 55.0), (True, 53.0), (True, 52.0), (False, 56.0), (False, 57.0), (True, 51.0),
+                (False, 60.0)]
+    checks = _fake_checks(iter(outcomes), seen)
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    loop = LoopConfig(rounds=3, fast_grid=10, starts=1, finetune_iterations=3, expand_iterations=4, grow_rounds=12,
+                      grow_patience=4, grow_scales=(0.9,), grow_passes=1)
+    result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / "m.pt", verbose=False, checks=checks)
+    assert [(r.round, r.kind, r.certified) for r in result.rounds] == [
+        (0, "round", True), (1, "round", False), (2, "round", True), (3, "round", True), (4, "round", False),
+        (5, "round", False), (6, "round", True), (7, "scale 0.9", False)]
+    # every certified round was expanded, every refuted one fine-tuned
+    assert [r.expand_steps for r in result.rounds[:7]] == [4, 0, 4, 4, 0, 0, 0]  # round 6 was the last
+    assert all(r.finetune_steps > 0 for r in result.rounds[:7] if not r.certified)
+    for earlier, later in zip(seen[:6], seen[1:7]):  # each round checked a network the previous round changed
+        assert any(not torch.equal(a, b) for a, b in zip(earlier, later))
+    assert torch.allclose(seen[7][-2], 0.9 * seen[2][-2])  # the scaling starts from the best certified network
+    saved = load_model(tmp_path / "m.pt")
+    assert saved.payload["loop"]["best"]["round"] == 2
+    for got, want in zip(_weights(saved.barrier), seen[2]):
+        assert torch.equal(got, want)
+    assert result.certified and "area of C 53.000" in result.summary_line()
+
+
+def test_growth_rounds_are_bounded_and_can_be_turned_off(tmp_path):
+    system = get_system("double_integrator")
+    cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
+    for grow, want in ((2, 3), (0, 1)):
+        checks = _fake_checks(iter([(True, 50.0 + i) for i in range(5)]), [])
+        loop = LoopConfig(rounds=3, fast_grid=10, starts=1, expand_iterations=2, grow_rounds=grow, grow_scales=())
+        result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / f"m{grow}.pt", verbose=False, checks=checks)
+        assert len(result.rounds) == want and all(r.certified for r in result.rounds)
+        assert load_model(tmp_path / f"m{grow}.pt").payload["loop"]["best"]["round"] == want - 1
+    for bad in (dict(grow_rounds=-1), dict(grow_patience=1.5), dict(expand_iterations=-2)):
+        with pytest.raises(ValueError):
+            LoopConfig(**bad)
