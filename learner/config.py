@@ -73,6 +73,10 @@ class TrainConfig:
     # is nearly valid, whose boundary then follows the kernel as it grows in (docs/training.md).
     input_homotopy: float = 1.0
     homotopy_fraction: float = 0.5
+    # A dip's second candidate (see dip_fraction) trains with the homotopy at least this (1: off): a dip means the
+    # start at C = S violated so widely that C fell far below S; with U scaled up at first the start is nearly valid.
+    # Measured (docs/training.md, eleventh session): a triple integrator's seed 0 from 15.7 % of S to 62.5 %.
+    dip_homotopy: float = 2.0
     seed: int = 0
     log_every: int = 10
 
@@ -108,8 +112,8 @@ class TrainConfig:
             raise ValueError("0 <= collapse_fraction <= dip_fraction < 1 and 0 < restart_feas_factor <= 1 are required")
         if not (0 < self.shrink_factor <= 1 and self.shrink_volume_boost >= 1):
             raise ValueError("0 < shrink_factor <= 1 and shrink_volume_boost >= 1 are required")
-        if not (self.input_homotopy >= 1 and 0 < self.homotopy_fraction <= 1):
-            raise ValueError("input_homotopy must be >= 1 and 0 < homotopy_fraction <= 1")
+        if not (self.input_homotopy >= 1 and self.dip_homotopy >= 1 and 0 < self.homotopy_fraction <= 1):
+            raise ValueError("input_homotopy and dip_homotopy must be >= 1 and 0 < homotopy_fraction <= 1")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
         # Weights and the band of Omega_beta: a negative weight turns the loss it scales around, NaN or inf poisons

@@ -84,6 +84,7 @@ class Trainer:
         self.lr = float(config.lr)
         self.margin = float(config.margin)
         self.lambda_feas = float(config.lambda_feas)  # lowered by a collapse restart
+        self.homotopy = float(config.input_homotopy)  # raised for a dip's second candidate
         self.final_volume_weight = float(config.final_volume_weight)  # raised when fine-tunes keep shrinking C
         self.say: Callable[[str], None] | None = _say_stderr  # collapse messages (None: silent; the history has them)
         self._block: list[float] | None = None  # C's fraction of S over the current fine-tune (see add_hard_points)
@@ -115,7 +116,8 @@ class Trainer:
     def adapted(self) -> dict:
         """What training changed from the configuration, for the model file beside ``config.to_dict()``."""
         return {"lr": self.lr, "margin": self.margin, "lambda_feas": self.lambda_feas,
-                "final_volume_weight": self.final_volume_weight, "gamma": float(self.barrier.alpha.gamma)}
+                "final_volume_weight": self.final_volume_weight, "gamma": float(self.barrier.alpha.gamma),
+                "input_homotopy": self.homotopy}
 
     def add_hard_points(self, points: np.ndarray) -> None:
         """Counterexamples (and their neighbourhoods) that the feasibility loss always sees."""
@@ -183,12 +185,11 @@ class Trainer:
         return loss_vol, loss_feas, stats
 
     def input_scale(self) -> float:
-        """The homotopy's scale of U at the current step: input_homotopy at step 0, geometrically down to 1."""
-        cfg = self.config
-        span = cfg.homotopy_fraction * cfg.iterations
-        if cfg.input_homotopy <= 1 or self.step_count >= span:
+        """The homotopy's scale of U at the current step: ``homotopy`` at step 0, geometrically down to 1."""
+        span = self.config.homotopy_fraction * self.config.iterations
+        if self.homotopy <= 1 or self.step_count >= span:
             return 1.0
-        return float(cfg.input_homotopy ** (1.0 - self.step_count / span))
+        return float(self.homotopy ** (1.0 - self.step_count / span))
 
     def training_vertices(self) -> torch.Tensor | None:
         """U's vertices scaled about their centre by ``input_scale()`` for the feasibility loss (None: U itself)."""
@@ -310,8 +311,12 @@ class Trainer:
                           keep="; the candidate with the larger C is kept")
             collapsed = self._run_phases(progress) is not None
             second_quality = None if collapsed else self.quality()
+            # The larger C is kept unless it violates more: its violating share may exceed the first's (or twice the
+            # tolerance) only in proportion to how much larger it is (a triple integrator's seed 0: 60.4 % of S with
+            # 0.35 % of C violating against 16.3 % with 0.18 %).
             better = second_quality is not None and second_quality[0] > first_quality[0] and \
-                second_quality[1] <= max(first_quality[1], 2 * cfg.violation_tolerance)
+                second_quality[1] <= max(first_quality[1], 2 * cfg.violation_tolerance) * \
+                second_quality[0] / max(first_quality[0], 1e-12)
             if not better:
                 self._restore(first)
             kept = "the restart's" if better else "the first"
@@ -343,15 +348,19 @@ class Trainer:
             # lambda_feas lowered too its loop did not certify in 6 rounds); a second one lowers the
             # feasibility weight too (the Dubins car: a lower lr alone keeps C small, see docs/training.md).
             self.lambda_feas *= cfg.restart_feas_factor
+        old_homotopy = self.homotopy
+        if kind == "dip":
+            self.homotopy = max(self.homotopy, cfg.dip_homotopy)
         self.history.restarts.append([step, self.lr])
         feas = f" and lambda_feas {old_feas:.3g} -> {self.lambda_feas:.3g}" if self.lambda_feas != old_feas else ""
+        feas += f", input homotopy {old_homotopy:g} -> {self.homotopy:g}" if self.homotopy != old_homotopy else ""
         remedy = (f"restart {len(self.history.restarts)} of {cfg.collapse_restarts} from a fresh network with "
                   f"lr {old_lr:.3g} -> {self.lr:.3g}{feas}{keep}")
         self.record_event(step, kind, fraction, remedy, f"{what}: {remedy}")
         self._reset_network()
 
     _STATE = ("barrier", "params", "optimizer", "eps_ub", "eps_first", "eps_lb", "_violations", "step_count", "rng",
-              "generator", "history", "_recent", "lr", "lambda_feas")
+              "generator", "history", "_recent", "lr", "lambda_feas", "homotopy")
 
     def _snapshot(self) -> dict:
         """What a training run changes (references: a reset replaces these objects, it never mutates them)."""

@@ -66,10 +66,12 @@ class LoopConfig:
     # After the first certificate, growth rounds: Pareto steps from each certified network (its volume band lowered by
     # expand_eps_factor) then the round's checks, a refuted one fine-tuned as before; the best certified network is kept,
     # so they never lose the certificate or shrink the certified set.  They stop after grow_rounds, or once
-    # grow_patience rounds have passed since the best certified one.  Measured (docs/training.md, eleventh session):
-    # pendulum_lqr seed 4 from 89.3 % of the kernel to 92.3 %.
+    # grow_patience rounds have passed since the best certified one, or they have taken grow_time_factor times as long
+    # as the loop took to its first certificate (training included).  Measured (docs/training.md, eleventh session):
+    # pendulum_lqr seed 4 from 89.1 % of the kernel to 92.5 %.
     grow_rounds: int = 12
     grow_patience: int = 3
+    grow_time_factor: float = 1.0
     expand_iterations: int = 300  # Pareto steps of each expansion (0: no growth rounds)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
     grow_scales: tuple = (0.98, 0.99, 0.995)  # after the certificate: output scales s < 1 tried, largest C first
@@ -87,6 +89,8 @@ class LoopConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0")
+        if not self.grow_time_factor >= 0:
+            raise ValueError("grow_time_factor must be >= 0")
         self.grow_scales = tuple(float(v) for v in self.grow_scales)
         if not all(0 < v < 1 for v in self.grow_scales):
             raise ValueError("grow_scales must lie in (0, 1)")
@@ -343,10 +347,11 @@ def _grow(run: _LoopRun) -> None:
     """
     loop, trainer = run.loop, run.trainer
     if loop.grow_rounds > 0 and loop.expand_iterations > 0:
-        first = run.records[-1].round + 1
+        first, searched = run.records[-1].round + 1, run.elapsed()
         for index in range(first, first + loop.grow_rounds):
             last = run.records[-1]
-            if run.out_of_time() or last.round - run.best["round"] >= loop.grow_patience:
+            if (run.out_of_time() or last.round - run.best["round"] >= loop.grow_patience
+                    or run.elapsed() - searched > loop.grow_time_factor * searched):
                 break
             if last.certified:  # (a refuted round has been fine-tuned already)
                 last.expand_steps = _expand(trainer, loop, run.verbose, last.round)

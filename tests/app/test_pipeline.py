@@ -272,7 +272,7 @@ def test_growth_rounds_keep_the_largest_certified_set_and_stop_when_it_stops_gro
     checks = _fake_checks(iter(outcomes), seen)
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
     loop = LoopConfig(rounds=3, fast_grid=10, starts=1, finetune_iterations=3, expand_iterations=4, grow_rounds=12,
-                      grow_patience=4, grow_scales=(0.9,), grow_passes=1)
+                      grow_patience=4, grow_time_factor=1e9, grow_scales=(0.9,), grow_passes=1)
     result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / "m.pt", verbose=False, checks=checks)
     assert [(r.round, r.kind, r.certified) for r in result.rounds] == [
         (0, "round", True), (1, "round", False), (2, "round", True), (3, "round", True), (4, "round", False),
@@ -293,12 +293,13 @@ def test_growth_rounds_keep_the_largest_certified_set_and_stop_when_it_stops_gro
 def test_growth_rounds_are_bounded_and_can_be_turned_off(tmp_path):
     system = get_system("double_integrator")
     cfg = dict(iterations=40, init_iterations=10, final_iterations=10, samples=128, pool_size=2000, hidden=(8,))
-    for grow, want in ((2, 3), (0, 1)):
-        checks = _fake_checks(iter([(True, 50.0 + i) for i in range(5)]), [])
-        loop = LoopConfig(rounds=3, fast_grid=10, starts=1, expand_iterations=2, grow_rounds=grow, grow_scales=())
-        result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / f"m{grow}.pt", verbose=False, checks=checks)
+    for grow, factor, want in ((2, 1e9, 3), (0, 1e9, 1), (5, 0.0, 1)):  # a time factor of 0 leaves no time to grow
+        checks = _fake_checks(iter([(True, 50.0 + i) for i in range(6)]), [])
+        loop = LoopConfig(rounds=3, fast_grid=10, starts=1, expand_iterations=2, grow_rounds=grow, grow_scales=(),
+                          grow_time_factor=factor)
+        result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / f"m{grow}{factor}.pt", verbose=False, checks=checks)
         assert len(result.rounds) == want and all(r.certified for r in result.rounds)
-        assert load_model(tmp_path / f"m{grow}.pt").payload["loop"]["best"]["round"] == want - 1
-    for bad in (dict(grow_rounds=-1), dict(grow_patience=1.5), dict(expand_iterations=-2)):
+        assert load_model(tmp_path / f"m{grow}{factor}.pt").payload["loop"]["best"]["round"] == want - 1
+    for bad in (dict(grow_rounds=-1), dict(grow_patience=1.5), dict(expand_iterations=-2), dict(grow_time_factor=-1.0)):
         with pytest.raises(ValueError):
             LoopConfig(**bad)

@@ -301,7 +301,7 @@ def test_a_dip_trains_a_second_candidate_and_keeps_the_larger_c():
     assert trainer.step_count == SMALL["iterations"]
 
 
-@pytest.mark.parametrize("second", [(0.30, 0.0), (0.55, 0.05)])
+@pytest.mark.parametrize("second", [(0.30, 0.0), (0.55, 0.05), (0.44, 0.0025)])
 def test_a_dip_keeps_the_first_candidate_unless_the_second_is_larger_and_no_worse(second):
     trainer = _dipping_trainer((0.40, 0.0), second)
     first, first_optimizer = trainer.barrier, trainer.optimizer
@@ -312,6 +312,28 @@ def test_a_dip_keeps_the_first_candidate_unless_the_second_is_larger_and_no_wors
     assert [e["kind"] for e in trainer.history.collapses] == ["dip", "choice"]
     assert len(trainer.history.restarts) == 1 and "the first" in trainer.history.collapses[-1]["message"]
     assert trainer.history.iteration[0] == 1
+    assert trainer.homotopy == 1.0 and trainer.adapted()["input_homotopy"] == 1.0  # the first's, restored
+
+
+def test_a_dips_second_candidate_trains_with_the_input_homotopy_and_may_violate_in_proportion_to_its_size():
+    """The second candidate starts with U scaled by dip_homotopy; a C 3.7x larger may violate 3.7x the allowance
+    (0.35 % of C against max(0.18 %, 0.2 %)), as a triple integrator's seed 0 did."""
+    trainer = _dipping_trainer((0.163, 0.0018), (0.604, 0.0035))
+    scales = []
+    step = trainer.step
+    trainer.step = lambda phase: (scales.append(trainer.input_scale()), step(phase))[1]
+    trainer.run()
+    assert "the restart's" in trainer.history.collapses[-1]["message"]
+    assert "input homotopy 1 -> 2" in trainer.history.collapses[0]["message"]
+    first_run, second_run = scales[:SMALL["iterations"]], scales[SMALL["iterations"]:]
+    assert set(first_run) == {1.0} and second_run[0] == pytest.approx(2.0) and second_run[-1] == 1.0
+    assert all(a >= b for a, b in zip(second_run, second_run[1:]))
+    assert trainer.homotopy == 2.0 and trainer.adapted()["input_homotopy"] == 2.0
+    off = _dipping_trainer((0.163, 0.0018), (0.604, 0.0035), dip_homotopy=1.0)
+    off.run()
+    assert off.homotopy == 1.0 and "homotopy" not in off.history.collapses[0]["message"]
+    with pytest.raises(ValueError):
+        TrainConfig(dip_homotopy=0.5)
 
 
 def test_no_dip_candidate_without_a_restart_left_or_above_the_dip_fraction():
