@@ -1,8 +1,11 @@
-"""A user system written in its own module, named ``examples.user_systems:damped_cart``.
+"""User systems written in their own module, e.g. ``examples.user_systems:damped_cart``.
 
 This is the worked example of docs/systems.md: a cart on a rail with viscous
 friction, p' = v, v' = -c v + u, pushed by a bounded force |u| <= u_max, that
-must stay in the box |p| <= p_max, |v| <= v_max.
+must stay in the box |p| <= p_max, |v| <= v_max.  Beside it: the same cart with two inputs in a hexagon
+(``damped_cart_polytope``), a jerk-limited triple integrator (3 states, ``triple_integrator``) and a forced
+Van der Pol oscillator (``van_der_pol``), the last two as a new user would try the defaults (docs/training.md,
+"Systems the catalog does not have").
 """
 
 from __future__ import annotations
@@ -102,4 +105,57 @@ def damped_cart_polytope(friction: float = 0.5, sharpness: float = 20.0) -> Cont
         params={"friction": float(friction), "sharpness": float(sharpness)},
         safe_set="|p| <= 2, |v| <= 1.5",
         safe_box=((-2.0, -1.5), (2.0, 1.5)),
+    )
+
+
+def triple_integrator(u_max: float = 1.0, bound: float = 1.0, sharpness: float = 20.0) -> ControlAffineSystem:
+    """Return the jerk-limited triple integrator p' = v, v' = a, a' = u, |u| <= u_max, with S = {|p|, |v|, |a| <= bound}.
+
+    A 3-state example: S is not invariant (at p = bound with v > 0 no jerk stops the motion in time), and no closed-form
+    kernel is given, so coverage is measured against the Hamilton-Jacobi kernel (``--kernel hj``).
+    """
+    if not (u_max > 0 and bound > 0):
+        raise ValueError("triple_integrator needs positive u_max and bound")
+    x = ca.SX.sym("x", 3)
+    h = soft_min(box_constraints(x, [-bound] * 3, [bound] * 3, [0, 1, 2]), sharpness)
+    return ControlAffineSystem(
+        name="triple_integrator",
+        x=x,
+        f=ca.vertcat(x[1], x[2], 0),
+        g=ca.vertcat(0, 0, 1),
+        h=h,
+        state_lo=(-1.25 * bound,) * 3,  # X: S grown by 25 %, so h < 0 on its faces
+        state_hi=(1.25 * bound,) * 3,
+        inputs=InputPolytope.box([-u_max], [u_max]),
+        state_names=("p", "v", "a"),
+        input_names=("u",),
+        params={"u_max": float(u_max), "bound": float(bound), "sharpness": float(sharpness)},
+        true_safe=lambda z: np.all(np.abs(np.atleast_2d(z)) <= bound, axis=1),
+        safe_box=((-bound,) * 3, (bound,) * 3),
+    )
+
+
+def van_der_pol(mu: float = 1.0, u_max: float = 1.0, bound: float = 1.5, sharpness: float = 20.0) -> ControlAffineSystem:
+    """Return the forced Van der Pol oscillator x1' = x2, x2' = -x1 + mu (1 - x1^2) x2 + u, S = {|x1|, |x2| <= bound}.
+
+    Nonlinear drift whose limit cycle leaves S: for large |x2| the input cannot hold the state in the box.
+    """
+    if not (mu >= 0 and u_max > 0 and bound > 0):
+        raise ValueError("van_der_pol needs mu >= 0 and positive u_max and bound")
+    x = ca.SX.sym("x", 2)
+    h = soft_min(box_constraints(x, [-bound, -bound], [bound, bound], [0, 1]), sharpness)
+    return ControlAffineSystem(
+        name="van_der_pol",
+        x=x,
+        f=ca.vertcat(x[1], -x[0] + mu * (1 - x[0] ** 2) * x[1]),
+        g=ca.vertcat(0, 1),
+        h=h,
+        state_lo=(-1.25 * bound, -1.25 * bound),
+        state_hi=(1.25 * bound, 1.25 * bound),
+        inputs=InputPolytope.box([-u_max], [u_max]),
+        state_names=("x1", "x2"),
+        input_names=("u",),
+        params={"mu": float(mu), "u_max": float(u_max), "bound": float(bound), "sharpness": float(sharpness)},
+        true_safe=lambda z: np.all(np.abs(np.atleast_2d(z)) <= bound, axis=1),
+        safe_box=((-bound, -bound), (bound, bound)),
     )

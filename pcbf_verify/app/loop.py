@@ -67,11 +67,12 @@ class LoopConfig:
     # expand_eps_factor) then the round's checks, a refuted one fine-tuned as before; the best certified network is kept,
     # so they never lose the certificate or shrink the certified set.  They stop after grow_rounds, or once
     # grow_patience rounds have passed since the best certified one, or they have taken grow_time_factor times as long
-    # as the loop took to its first certificate (training included).  Measured (docs/training.md, eleventh session):
-    # pendulum_lqr seed 4 from 89.1 % of the kernel to 92.5 %.
+    # as the loop took to its first certificate (training included; at least grow_min_seconds).  Measured
+    # (docs/training.md, eleventh session): pendulum_lqr seed 4 from 89.1 % of the kernel to 92.5 %.
     grow_rounds: int = 12
     grow_patience: int = 3
     grow_time_factor: float = 1.0
+    grow_min_seconds: float = 60.0
     expand_iterations: int = 300  # Pareto steps of each expansion (0: no growth rounds)
     expand_eps_factor: float = 0.8  # Omega_beta's band is lowered by this factor before an expansion
     grow_scales: tuple = (0.98, 0.99, 0.995)  # after the certificate: output scales s < 1 tried, largest C first
@@ -89,8 +90,8 @@ class LoopConfig:
             value = getattr(self, name)
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
                 raise ValueError(f"{name} must be an integer >= 0")
-        if not self.grow_time_factor >= 0:
-            raise ValueError("grow_time_factor must be >= 0")
+        if not (self.grow_time_factor >= 0 and self.grow_min_seconds >= 0):
+            raise ValueError("grow_time_factor and grow_min_seconds must be >= 0")
         self.grow_scales = tuple(float(v) for v in self.grow_scales)
         if not all(0 < v < 1 for v in self.grow_scales):
             raise ValueError("grow_scales must lie in (0, 1)")
@@ -348,10 +349,11 @@ def _grow(run: _LoopRun) -> None:
     loop, trainer = run.loop, run.trainer
     if loop.grow_rounds > 0 and loop.expand_iterations > 0:
         first, searched = run.records[-1].round + 1, run.elapsed()
+        budget = max(loop.grow_time_factor * searched, loop.grow_min_seconds)
         for index in range(first, first + loop.grow_rounds):
             last = run.records[-1]
             if (run.out_of_time() or last.round - run.best["round"] >= loop.grow_patience
-                    or run.elapsed() - searched > loop.grow_time_factor * searched):
+                    or run.elapsed() - searched > budget):
                 break
             if last.certified:  # (a refuted round has been fine-tuned already)
                 last.expand_steps = _expand(trainer, loop, run.verbose, last.round)

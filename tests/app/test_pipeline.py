@@ -296,10 +296,11 @@ def test_growth_rounds_are_bounded_and_can_be_turned_off(tmp_path):
     for grow, factor, want in ((2, 1e9, 3), (0, 1e9, 1), (5, 0.0, 1)):  # a time factor of 0 leaves no time to grow
         checks = _fake_checks(iter([(True, 50.0 + i) for i in range(6)]), [])
         loop = LoopConfig(rounds=3, fast_grid=10, starts=1, expand_iterations=2, grow_rounds=grow, grow_scales=(),
-                          grow_time_factor=factor)
+                          grow_time_factor=factor, grow_min_seconds=0.0)
         result = run_loop(system, TrainConfig(**cfg), loop, tmp_path / f"m{grow}{factor}.pt", verbose=False, checks=checks)
         assert len(result.rounds) == want and all(r.certified for r in result.rounds)
         assert load_model(tmp_path / f"m{grow}{factor}.pt").payload["loop"]["best"]["round"] == want - 1
-    for bad in (dict(grow_rounds=-1), dict(grow_patience=1.5), dict(expand_iterations=-2), dict(grow_time_factor=-1.0)):
+    for bad in (dict(grow_rounds=-1), dict(grow_patience=1.5), dict(expand_iterations=-2), dict(grow_time_factor=-1.0),
+                dict(grow_min_seconds=-1.0)):
         with pytest.raises(ValueError):
             LoopConfig(**bad)
