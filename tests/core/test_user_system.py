@@ -195,3 +195,32 @@ def test_any_system_name_builds_its_casadi_functions(name):
     ev = FastEvaluator(NeuralBarrier(system, hidden=(4,))).evaluate(np.array([[0.1, 0.2]]), keep=("h_theta",))
     assert np.isfinite(ev["c"]).all()
     assert casadi_name("double_integrator", "fgh") == "double_integrator_fgh"  # valid names stay as they are
+
+
+
+def _drift_by_hand(name: str, x: np.ndarray) -> list[float]:
+    if name == "triple_integrator":  # p' = v, v' = a, a' = u
+        return [x[1], x[2], 0.0]
+    return [x[1], -x[0] + (1 - x[0] ** 2) * x[1]]  # Van der Pol, mu = 1
+
+
+@pytest.mark.parametrize("ref, point", [
+    ("examples.user_systems:triple_integrator", [0.999, 0.5, 0.0]),  # at the wall p = 1, moving out
+    ("examples.user_systems:van_der_pol", [1.499, 0.5]),  # at the face x1 = 1.5, moving out
+])
+def test_the_3d_and_nonlinear_examples_have_their_dynamics_and_a_safe_set_that_is_not_invariant(ref, point):
+    """The examples of docs/training.md ("Systems the catalog does not have"): S itself violates the condition at a
+    point of S (no input turns the motion in time), so a barrier must carve it; h < 0 at X's corners."""
+    system = get_system(ref)
+    x = np.array([point])
+    ev = system.evaluate(x)
+    np.testing.assert_allclose(ev["f"][0], _drift_by_hand(system.name, x[0]), rtol=1e-13, atol=1e-15)
+    np.testing.assert_array_equal(ev["g"][0][:, 0], [0.0] * (system.n - 1) + [1.0])
+    eps = 1e-6
+    grad = np.array([(system.evaluate(x + eps * e)["h"][0] - system.evaluate(x - eps * e)["h"][0]) / (2 * eps)
+                     for e in np.eye(system.n)])
+    assert ev["h"][0] >= 0
+    best = max(grad @ (ev["f"][0] + ev["g"][0] @ v) for v in system.inputs.vertices) + ev["h"][0]
+    assert best < -0.1  # max over U of dh/dt + h < 0: S is not invariant here
+    corners = np.array(np.meshgrid(*zip(system.lo, system.hi))).reshape(system.n, -1).T
+    assert np.all(system.evaluate(corners)["h"] < 0)
