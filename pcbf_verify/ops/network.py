@@ -9,6 +9,9 @@ the fast evaluator and the prover all call them.
 
 from __future__ import annotations
 
+import functools
+import itertools
+
 import casadi as ca
 import numpy as np
 import torch
@@ -164,13 +167,31 @@ def features_interval(lo: np.ndarray, hi: np.ndarray, center, scale, periodic, o
     return out
 
 
+@functools.lru_cache(maxsize=None)
+def _sorted_triples(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The index triples i <= j <= k of n states, and for every (i, j, k) of n^3 the position of its sorted triple."""
+    triples = [(i, j, k) for i in range(n) for j in range(i, n) for k in range(j, n)]
+    position = {t: p for p, t in enumerate(triples)}
+    full = np.array([position[tuple(sorted(t))] for t in itertools.product(range(n), repeat=3)])
+    i, j, k = (np.array(a) for a in zip(*triples))
+    return i, j, k, full
+
+
 def _third(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> Interval:
-    """The third derivatives (K, n, n, n, d) of sigma(Y) from sigma's first three derivatives and Y's (chain rule)."""
-    S1, S2, S3 = (a[:, None, None, None, :] for a in acts[1:4])
-    Ji, Jj, Jk = JY[:, :, None, None, :], JY[:, None, :, None, :], JY[:, None, None, :, :]
+    """The third derivatives (K, n, n, n, d) of sigma(Y) from sigma's first three derivatives and Y's (chain rule).
+
+    The true third derivatives are symmetric in (i, j, k), so each is enclosed once, at its sorted triple (n(n+1)(n+2)/6
+    of the n^3: 10 of 27 in 3-D, 56 of 216 in 6-D), and copied to its permutations: an enclosure of the value at
+    (i, j, k) is one of the value at every permutation.
+    """
+    K, n, d = JY.lo.shape[0], JY.lo.shape[1], JY.lo.shape[-1]
+    i, j, k, full = _sorted_triples(n)
+    S1, S2, S3 = (a[:, None, :] for a in acts[1:4])
+    Ji, Jj, Jk = JY[:, i, :], JY[:, j, :], JY[:, k, :]
     cube = mul(mul(Ji, Jj), Jk)
-    mixed = iadd(iadd(mul(HY[:, :, :, None, :], Jk), mul(HY[:, :, None, :, :], Jj)), mul(HY[:, None, :, :, :], Ji))
-    return iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY))
+    mixed = iadd(iadd(mul(HY[:, i, j, :], Jk), mul(HY[:, i, k, :], Jj)), mul(HY[:, j, k, :], Ji))
+    third = iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY[:, i, j, k, :]))
+    return Interval(third.lo[:, full, :].reshape(K, n, n, n, d), third.hi[:, full, :].reshape(K, n, n, n, d))
 
 
 def _put(X: Interval, positions: tuple, total: int) -> Interval:

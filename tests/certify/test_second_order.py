@@ -261,3 +261,28 @@ def test_the_form_decides_boxes_on_random_networks():
         proved, outside, _, _, _ = decide_second_order(barrier, lo, hi, 0.0, 0.0)
         counts += [proved.sum(), outside.sum(), len(lo)]
     assert counts[0] > 0.1 * counts[2] and counts[1] > 0.1 * counts[2]
+
+
+@pytest.mark.parametrize("name", ["dubins_car", "examples.user_systems:triple_integrator", "planar_quadrotor"])
+def test_network_third_derivatives_are_symmetric_and_enclose_autograd(name):
+    """The network's third derivatives are enclosed once per sorted triple and copied to its permutations
+    (ops.network._third): the enclosure is symmetric, and it holds torch's third derivatives at points of each box."""
+    torch.manual_seed(5)
+    barrier = NeuralBarrier(get_system(name), hidden=(8, 8), activation="tanh", alpha=Alpha(1.0))
+    system, rng = barrier.system, np.random.default_rng(5)
+    lo, hi = _boxes(system, rng, 12, -1.5)
+    lo, hi = np.maximum(lo, system.lo), np.minimum(hi, system.hi)
+    third = barrier.network_bounds(lo, hi, 3)[3]
+    n = system.n
+    for perm in ((0, 2, 1, 3), (0, 3, 2, 1), (0, 2, 3, 1)):
+        assert np.array_equal(third.lo, third.lo.transpose(perm)) and np.array_equal(third.hi, third.hi.transpose(perm))
+
+    def net(z):
+        return barrier.network(z[None, :])[0]
+
+    for b in range(len(lo)):
+        for t in rng.uniform(0, 1, (3, n)):
+            z = torch.tensor(lo[b] + t * (hi[b] - lo[b]), dtype=torch.float64)
+            exact = torch.func.jacfwd(torch.func.hessian(net))(z).detach().numpy()
+            assert exact.shape == (n, n, n)
+            assert np.all(third.lo[b] <= exact + 1e-12) and np.all(exact <= third.hi[b] + 1e-12), (name, b)
