@@ -6,10 +6,12 @@ system has one, else the Hamilton-Jacobi kernel, `--kernel hj`, read from the ca
 its first solve) and reads what the loop recorded in the model file it wrote: every
 round's record (certified, coverage and leak on the loop's grid), the best certified
 round, and the training history's collapse events.  Writes benchmarks/results/seeds.json
-and seeds.md; with --resume-from, runs already in the JSON are kept and not rerun.
+and seeds.md (--name: another file name); with --resume-from, runs already in the JSON are kept and not rerun.
 
     .venv/bin/python -m benchmarks.bench_seeds                      # all four systems, seeds 0-4
     .venv/bin/python -m benchmarks.bench_seeds --systems dubins_car --seeds 0 1
+    PYTHONPATH=. .venv/bin/python -m benchmarks.bench_seeds --name user_systems --seeds 0 1 2 \
+        --systems examples.user_systems:van_der_pol examples.user_systems:triple_integrator
 """
 
 from __future__ import annotations
@@ -113,7 +115,7 @@ def _pct(v) -> str:
 
 def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str:
     lines = [
-        "# Five seeds per system: `pcbf-train SYSTEM --rounds R --seed S`, defaults",
+        f"# {len({r['seed'] for r in rows})} seeds per system: `pcbf-train SYSTEM --rounds R --seed S`, defaults",
         "",
         f"Machine: {machine_line(info)}. One torch thread per run, runs one after another; the machine was shared",
         "with other jobs, so the times are inflated and vary with the load. Written by `benchmarks/bench_seeds.py`.",
@@ -154,18 +156,21 @@ def main(argv=None) -> int:
     p.add_argument("--rounds", type=int_at_least(0), default=ROUNDS)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--models", default="/tmp/pcbf-bench-seeds", help="folder for the model files (not committed)")
-    p.add_argument("--resume-from", action="store_true", help="keep the runs already in seeds.json")
+    p.add_argument("--resume-from", action="store_true", help="keep the runs already in NAME.json")
+    p.add_argument("--name", default="seeds", type=_file_stem,
+                   help="the results' file name: NAME.json and NAME.md in --out (default seeds)")
     args = p.parse_args(argv)
     folder = Path(args.models)
     folder.mkdir(parents=True, exist_ok=True)
     out = Path(args.out)
     info = machine()
     rows: list[dict] = []
-    if args.resume_from and (out / "seeds.json").exists():
+    saved = out / f"{args.name}.json"
+    if args.resume_from and saved.exists():
         try:
-            rows = json.loads((out / "seeds.json").read_text())["rows"]
+            rows = json.loads(saved.read_text())["rows"]
         except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"--resume-from: cannot read the runs of {out / 'seeds.json'} ({exc!r})") from None
+            raise InputError(f"--resume-from: cannot read the runs of {saved} ({exc!r})") from None
     done = {(r["system"], r["seed"]) for r in rows}
     for system in args.systems:
         for seed in args.seeds:
@@ -175,19 +180,25 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps({k: row[k] for k in ("system", "seed", "certified", "coverage", "leak", "seconds")}),
                   file=sys.stderr, flush=True)
-            _write(out, info, rows, args.rounds)
-    _write(out, info, rows, args.rounds)
+            _write(out, info, rows, args.rounds, args.name)
+    _write(out, info, rows, args.rounds, args.name)
     return 0
 
 
-def _write(out: Path, info: dict, rows: list[dict], rounds: int) -> None:
-    order = {s: i for i, s in enumerate(SYSTEMS)}
-    rows = sorted(rows, key=lambda r: (order.get(r["system"], 99), r["seed"]))
+def _file_stem(text: str) -> str:
+    if not text or not all(c.isalnum() or c in "_-" for c in text):
+        raise ValueError(f"not a file name of letters, digits, '_' or '-': {text!r}")
+    return text
+
+
+def _write(out: Path, info: dict, rows: list[dict], rounds: int, name: str = "seeds") -> None:
+    order = {s: i for i, s in enumerate([*SYSTEMS, *dict.fromkeys(r["system"] for r in rows)])}
+    rows = sorted(rows, key=lambda r: (order[r["system"]], r["seed"]))
     summary = summarize(rows)
     out.mkdir(parents=True, exist_ok=True)
-    (out / "seeds.json").write_text(json.dumps({"machine": info, "rounds": rounds, "rows": rows, "summary": summary},
-                                               indent=2))
-    (out / "seeds.md").write_text(table(info, rows, summary, rounds))
+    (out / f"{name}.json").write_text(json.dumps({"machine": info, "rounds": rounds, "rows": rows, "summary": summary},
+                                                 indent=2))
+    (out / f"{name}.md").write_text(table(info, rows, summary, rounds))
 
 
 if __name__ == "__main__":
