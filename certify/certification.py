@@ -42,7 +42,9 @@ class CertifyOptions:
     grid: int = 1000
     starts: int = 100
     proof_max_boxes: int = 2_000_000
-    proof_max_seconds: float = 60.0
+    # The learn-verify loop's round proof has a backstop of 300 s (pcbf_verify.app.loop.LoopConfig): with the same
+    # here, a barrier the loop certified is confirmed by pcbf-certify's defaults (a 3-D proof takes 40-100 s).
+    proof_max_seconds: float = 300.0
     accept_statistical: bool = False
     statistical_samples: int = 100_000
     beta: float = 1e-6

@@ -84,7 +84,7 @@ def certify_parser() -> ArgumentParser:
     p.add_argument("--proof-boxes", type=int_at_least(1), default=None,
                    help="box budget of the interval proof (default 2000000)")
     p.add_argument("--proof-seconds", type=float_in(0.0, strict=True), default=None,
-                   help="time budget of the interval proof in seconds (default 60)")
+                   help="time budget of the interval proof in seconds (default 300, the learn-verify loop's)")
     p.add_argument("--accept", choices=["statistical"], default=None,
                    help="accept a statistical certificate when no sound proof is reached (exit 0, level statistical)")
     p.add_argument("--samples", type=int_at_least(1, MAX_SAMPLES), default=None,  # the floor (1000): with the options
