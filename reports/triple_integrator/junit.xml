@@ -1,0 +1,33 @@
+<?xml version='1.0' encoding='utf-8'?>
+<testsuites name="pcbf-certify" tests="5" failures="0" errors="0" skipped="0" time="58.154">
+  <testsuite name="pcbf-certify examples.user_systems:triple_integrator" tests="5" failures="0" errors="0" skipped="0" time="58.154" timestamp="2026-12-24T08:03:57Z">
+    <properties>
+      <property name="verdict" value="certified" />
+      <property name="level" value="sound" />
+      <property name="exit_code" value="0" />
+      <property name="margin" value="0.0" />
+      <property name="model_sha256" value="05f94e7a165bee9a37b43aabdbb2c6b7c5f72b12b2e6fbe0f9ddeacea8fccf8e" />
+      <property name="system_fingerprint" value="a05521fd39296aa9d050ee8858a9de4799ffd9d38fe163bef0901ef96d1d5069" />
+    </properties>
+    <testcase classname="pcbf_certify.triple_integrator" name="grid" time="0.602">
+      <system-out>passed: no violation on 1000000 points (644810 in C); min c = 0.0161
+figures: {"area_C": 5.158480000000001, "area_S": 8.000000000000002, "area_h": 7.922240000000001, "box": {"hi": [1.0, 1.0, 1.0], "lo": [-1.0, -1.0, -1.0]}, "cell_volume": 8.000000000000001e-06, "clusters": [], "clusters_total": 0, "coverage": 0.9112840312952243, "evaluations": {"condition": 644810, "network": 990280, "outside_by_h": 9720}, "kernel_area": 5.660672000000001, "kernel_area_grid": 5.660672000000001, "layout": "grid", "leak": 0.0, "margin": 0.0, "min_margin": 0.016098341274276257, "non_finite": 0, "points": 1000000, "points_in_C": 644810, "rechecked": 0, "resolution": [100, 100, 100], "violation_fraction": 0.0, "violations": 0, "worst_points": [{"x": [0.77, 0.4099999999999999, -0.37]}, {"x": [0.77, 0.3899999999999999, -0.32999999999999996]}, {"x": [0.81, 0.3899999999999999, -0.37]}, {"x": [0.79, 0.4099999999999999, -0.41000000000000003]}, {"x": [0.73, 0.4099999999999999, -0.35]}, {"x": [0.81, 0.3700000000000001, -0.32999999999999996]}, {"x": [0.75, 0.42999999999999994, -0.41000000000000003]}, {"x": [0.8300000000000001, 0.3899999999999999, -0.41000000000000003]}, {"x": [0.73, 0.44999999999999996, -0.37]}, {"x": [-0.99, -0.050000000000000044, 0.27]}]}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.triple_integrator" name="nlp" time="0.327">
+      <system-out>passed: no counterexample from 100 starts (0 failed solves); best t* = 0.006621
+figures: {"best_t": 0.006621430950878408, "best_x": [0.7077389080159774, 0.6422111171996702, -0.670198890608832], "build_seconds": 0.03440910800054553, "candidates": 0, "failed_solves": 0, "margin": 0.0, "rechecked": 0, "return_statuses": {"Solve_Succeeded": 100}, "seconds_per_start": 0.002904719300022407, "seeded_starts": 50, "starts": 100}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.triple_integrator" name="proof" time="57.133">
+      <system-out>passed: proved on C: c &gt;= 6.526e-07 (margin 0), 65973 boxes, rounding accounted
+figures: {"boxes_evaluated": 65973, "boxes_per_second": 1154.7358075787088, "c_lower_bound": 6.525968041445894e-07, "hessian_mean_value": false, "level": 0.0, "linear_bounds": true, "margin": 0.0, "max_depth": 14, "mean_value_form": true, "outside_boxes": 10895, "outside_volume": 9.998870401969986, "proved_boxes": 55572, "proved_volume": 5.626129598030014, "second_order_form": true, "split_rule": "gap", "state_volume": 15.625, "stopped_by": "done", "undecided": [], "undecided_boxes": 0, "undecided_volume": 0.0}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.triple_integrator" name="edge" time="0.017">
+      <system-out>passed: h_theta &lt; 0 on all 6 faces of X (ub -0.25), 384 boxes
+figures: {"boxes_evaluated": 384, "faces": [{"boxes": 64, "coordinate": "p", "side": "lo", "status": "proved", "value": -1.25}, {"boxes": 64, "coordinate": "p", "side": "hi", "status": "proved", "value": 1.25}, {"boxes": 64, "coordinate": "v", "side": "lo", "status": "proved", "value": -1.25}, {"boxes": 64, "coordinate": "v", "side": "hi", "status": "proved", "value": 1.25}, {"boxes": 64, "coordinate": "a", "side": "lo", "status": "proved", "value": -1.25}, {"boxes": 64, "coordinate": "a", "side": "hi", "status": "proved", "value": 1.25}], "h_theta_upper_bound": -0.2500000000013907, "level": 0.0, "undecided": [], "undecided_boxes": 0}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.triple_integrator" name="emptiness" time="0.035">
+      <system-out>passed: C is non-empty: 115 re-checked point(s) with h_theta &gt;= 0 (best h_theta = 0.9069 from monte_carlo); vol(C) ~ 5.158 (33.01% of X, grid)
+figures: {"h_theta_upper_bound": null, "interval": null, "ipopt": null, "max_h_theta_at": [-0.015491103011789908, -0.00462753063056387, -0.024305682289953667], "max_h_theta_found": 0.9068626677512762, "max_h_theta_source": "monte_carlo", "min_volume": 0.0, "min_volume_unit": "fraction of vol(X)", "nonempty": true, "points_by_source": {"grid": 50, "monte_carlo": 64, "nlp": 1}, "points_found": 115, "proved_empty": false, "reason": "nonempty", "state_volume": 15.625, "volume": {"basis": "grid", "confidence": null, "fraction": 0.33014272000000006, "interval": null, "method": "cell centres of a 100 x 100 x 100 grid over [-1, 1] x [-1, 1] x [-1, 1]: points of C times the cell volume", "points": 1000000, "points_in_C": 644810, "volume": 5.158480000000001}, "volume_estimates": [{"basis": "grid", "confidence": null, "fraction": 0.33014272000000006, "interval": null, "method": "cell centres of a 100 x 100 x 100 grid over [-1, 1] x [-1, 1] x [-1, 1]: points of C times the cell volume", "points": 1000000, "points_in_C": 644810, "volume": 5.158480000000001}, {"basis": "monte_carlo", "confidence": 0.999999, "fraction": 0.3282944, "interval": [0.3244814759766808, 0.3320837556599517], "method": "100000 i.i.d. uniform points of the box [-1, 1] x [-1, 1] x [-1, 1] (which holds C), h_theta in float64; Clopper-Pearson interval", "points": 100000, "points_in_C": 64120, "volume": 5.1296}], "witnesses": [{"h_theta": 0.9068626677512762, "source": "monte_carlo", "x": [-0.015491103011789908, -0.00462753063056387, -0.024305682289953667]}, {"h_theta": 0.9055361771303186, "source": "monte_carlo", "x": [-0.019540279251218706, 0.02743421982917771, -0.019318146737668185]}, {"h_theta": 0.9043454748837287, "source": "monte_carlo", "x": [0.008809311091672711, -0.019794712563858452, -0.03391444893148621]}, {"h_theta": 0.904038870079341, "source": "monte_carlo", "x": [-0.012523187658378898, -0.020817553811692813, 0.03431619748464265]}, {"h_theta": 0.9037559096426666, "source": "monte_carlo", "x": [-0.03563163445194606, 0.009915427200281046, -0.021538987909134333]}]}</system-out>
+    </testcase>
+  </testsuite>
+</testsuites>
