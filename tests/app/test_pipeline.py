@@ -304,3 +304,13 @@ def test_growth_rounds_are_bounded_and_can_be_turned_off(tmp_path):
                 dict(grow_min_seconds=-1.0)):
         with pytest.raises(ValueError):
             LoopConfig(**bad)
+
+
+def test_pcbf_certify_defaults_give_the_proof_at_least_the_loops_budget():
+    """A barrier the loop certified (its round proof within LoopConfig's budget) is not left inconclusive by
+    pcbf-certify's defaults: a 3-D proof of 65 973 boxes took 64-68 s against the old default of 60 s."""
+    from certify.certification import CertifyOptions
+
+    options, loop = CertifyOptions(), LoopConfig()
+    assert options.proof_max_seconds >= loop.proof_max_seconds
+    assert options.proof_max_boxes >= loop.proof_max_boxes
