@@ -293,8 +293,9 @@ class Trainer:
 
         A dip (C at most ``dip_fraction`` of S's samples that long, without collapsing) may heal, but slowly: the
         part of the kernel C lost early regrows through the volume loss's leak alone (pendulum_lqr seed 2 ended at
-        61 % of its kernel).  Training then runs to its end, trains a second candidate as a restart would, and keeps
-        the candidate with the larger C (unless it violates more), so a small kernel costs time, never the result.
+        61 % of its kernel).  Training then runs to its end, trains a second candidate as a restart would (and with
+        the input homotopy of ``dip_homotopy``: a nearly valid start), and keeps the candidate with the larger C
+        (unless it violates more than its size allows), so a small kernel costs time, never the result.
         """
         cfg = self.config
         while True:
