@@ -295,7 +295,7 @@ class Trainer:
         part of the kernel C lost early regrows through the volume loss's leak alone (pendulum_lqr seed 2 ended at
         61 % of its kernel).  Training then runs to its end, trains a second candidate as a restart would (and with
         the input homotopy of ``dip_homotopy``: a nearly valid start), and keeps the candidate with the larger C
-        (unless it violates more than its size allows), so a small kernel costs time, never the result.
+        (unless it violates more), so a small kernel costs time, never the result.
         """
         cfg = self.config
         while True:
@@ -312,12 +312,8 @@ class Trainer:
                           keep="; the candidate with the larger C is kept")
             collapsed = self._run_phases(progress) is not None
             second_quality = None if collapsed else self.quality()
-            # The larger C is kept unless it violates more: its violating share may exceed the first's (or twice the
-            # tolerance) only in proportion to how much larger it is (a triple integrator's seed 0: 60.4 % of S with
-            # 0.35 % of C violating against 16.3 % with 0.18 %).
             better = second_quality is not None and second_quality[0] > first_quality[0] and \
-                second_quality[1] <= max(first_quality[1], 2 * cfg.violation_tolerance) * \
-                second_quality[0] / max(first_quality[0], 1e-12)
+                second_quality[1] <= max(first_quality[1], 2 * cfg.violation_tolerance)
             if not better:
                 self._restore(first)
             kept = "the restart's" if better else "the first"

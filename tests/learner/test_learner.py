@@ -315,10 +315,11 @@ def test_a_dip_keeps_the_first_candidate_unless_the_second_is_larger_and_no_wors
     assert trainer.homotopy == 1.0 and trainer.adapted()["input_homotopy"] == 1.0  # the first's, restored
 
 
-def test_a_dips_second_candidate_trains_with_the_input_homotopy_and_may_violate_in_proportion_to_its_size():
-    """The second candidate starts with U scaled by dip_homotopy; a C 3.7x larger may violate 3.7x the allowance
-    (0.35 % of C against max(0.18 %, 0.2 %)), as a triple integrator's seed 0 did."""
-    trainer = _dipping_trainer((0.163, 0.0018), (0.604, 0.0035))
+def test_a_dips_second_candidate_trains_with_the_input_homotopy():
+    """The second candidate starts with U scaled by dip_homotopy, falling to U over the homotopy's span; kept, it
+    keeps the homotopy in ``adapted``.  A larger candidate that violates more than max(first's, 0.2 %) is refused
+    even when it is much larger (the Dubins car's seed 0: 58.6 % of S with 7.46 % violating against 6.0 %, 1.50 %)."""
+    trainer = _dipping_trainer((0.40, 0.0), (0.55, 0.0005))
     scales = []
     step = trainer.step
     trainer.step = lambda phase: (scales.append(trainer.input_scale()), step(phase))[1]
@@ -329,9 +330,12 @@ def test_a_dips_second_candidate_trains_with_the_input_homotopy_and_may_violate_
     assert set(first_run) == {1.0} and second_run[0] == pytest.approx(2.0) and second_run[-1] == 1.0
     assert all(a >= b for a, b in zip(second_run, second_run[1:]))
     assert trainer.homotopy == 2.0 and trainer.adapted()["input_homotopy"] == 2.0
-    off = _dipping_trainer((0.163, 0.0018), (0.604, 0.0035), dip_homotopy=1.0)
+    off = _dipping_trainer((0.40, 0.0), (0.55, 0.0005), dip_homotopy=1.0)
     off.run()
     assert off.homotopy == 1.0 and "homotopy" not in off.history.collapses[0]["message"]
+    much_larger = _dipping_trainer((0.060, 0.0150), (0.586, 0.0746))
+    much_larger.run()
+    assert "the first" in much_larger.history.collapses[-1]["message"] and much_larger.homotopy == 1.0
     with pytest.raises(ValueError):
         TrainConfig(dip_homotopy=0.5)
 
