@@ -75,7 +75,8 @@ class TrainConfig:
     homotopy_fraction: float = 0.5
     # A dip's second candidate (see dip_fraction) trains with the homotopy at least this (1: off): a dip means the
     # start at C = S violated so widely that C fell far below S; with U scaled up at first the start is nearly valid.
-    # Measured (docs/training.md, eleventh session): a triple integrator's seed 0 from 15.7 % of S to 62.5 %.
+    # Measured (docs/training.md, eleventh session): pendulum_lqr seed 2's second candidate 58.1 % of S (55.3 % without),
+    # the loop's certificate 91.50 % of the kernel (91.08 %).
     dip_homotopy: float = 2.0
     seed: int = 0
     log_every: int = 10
