@@ -7,6 +7,8 @@ its first solve) and reads what the loop recorded in the model file it wrote: ev
 round's record (certified, coverage and leak on the loop's grid), the best certified
 round, and the training history's collapse events.  Writes benchmarks/results/seeds.json
 and seeds.md (--name: another file name); with --resume-from, runs already in the JSON are kept and not rerun.
+--note FILE: a Markdown paragraph (which runs came from which code, how they were run) kept in the JSON and printed
+under the tables, so a rerun that rewrites NAME.md keeps it (--note - removes it).
 
     .venv/bin/python -m benchmarks.bench_seeds                      # all four systems, seeds 0-4
     .venv/bin/python -m benchmarks.bench_seeds --systems dubins_car --seeds 0 1
@@ -28,6 +30,7 @@ import torch
 from benchmarks.machine import machine, machine_line
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.train_cmd import SEED_MAX
+from pcbf_verify.checkpoint import atomic_write_bytes
 from pcbf_verify.errors import InputError
 
 SYSTEMS = ["double_integrator", "inverted_pendulum", "pendulum_lqr", "dubins_car"]
@@ -113,7 +116,7 @@ def _pct(v) -> str:
     return "—" if v is None else f"{100 * v:.2f} %"
 
 
-def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str:
+def table(info: dict, rows: list[dict], summary: list[dict], rounds: int, note: str | None = None) -> str:
     lines = [
         f"# {len({r['seed'] for r in rows})} seeds per system: `pcbf-train SYSTEM --rounds R --seed S`, defaults",
         "",
@@ -146,6 +149,8 @@ def table(info: dict, rows: list[dict], summary: list[dict], rounds: int) -> str
         cmed = "—" if s["coverage_median"] is None else f"{s['coverage_median']:.2f} %"
         lines.append(f"| {s['system']} | {s['certified']}/{s['runs']} | {cmin} | {cmed} "
                      f"| {s['seconds_min']:.0f} / {s['seconds_median']:.0f} / {s['seconds_max']:.0f} s |")
+    if note:
+        lines += ["", note.strip()]
     return "\n".join(lines) + "\n"
 
 
@@ -159,6 +164,9 @@ def main(argv=None) -> int:
     p.add_argument("--resume-from", action="store_true", help="keep the runs already in NAME.json")
     p.add_argument("--name", default="seeds", type=_file_stem,
                    help="the results' file name: NAME.json and NAME.md in --out (default seeds)")
+    p.add_argument("--note", default=None, metavar="FILE",
+                   help="Markdown printed under the tables and kept in NAME.json for later reruns ('-': remove it)")
+    p.add_argument("--only-write", action="store_true", help="run nothing: rewrite NAME.md from NAME.json (and --note)")
     args = p.parse_args(argv)
     folder = Path(args.models)
     folder.mkdir(parents=True, exist_ok=True)
@@ -166,11 +174,27 @@ def main(argv=None) -> int:
     info = machine()
     rows: list[dict] = []
     saved = out / f"{args.name}.json"
-    if args.resume_from and saved.exists():
+    note = None
+    if saved.exists():
         try:
-            rows = json.loads(saved.read_text())["rows"]
-        except (OSError, ValueError, KeyError, TypeError) as exc:
-            raise InputError(f"--resume-from: cannot read the runs of {saved} ({exc!r})") from None
+            previous = json.loads(saved.read_text())
+            note = previous.get("note")
+            if args.resume_from or args.only_write:
+                rows = previous["rows"]
+        except (OSError, ValueError, KeyError, TypeError, AttributeError) as exc:
+            raise InputError(f"cannot read the runs of {saved} ({exc!r})") from None
+    elif args.only_write:
+        raise InputError(f"--only-write: there is no {saved} to rewrite")
+    if args.note == "-":
+        note = None
+    elif args.note is not None:
+        try:
+            note = Path(args.note).read_text()
+        except (OSError, UnicodeDecodeError) as exc:
+            raise InputError(f"--note: cannot read {args.note} ({exc!r})") from None
+    if args.only_write:
+        _write(out, previous.get("machine", info), rows, previous.get("rounds", args.rounds), args.name, note)
+        return 0
     done = {(r["system"], r["seed"]) for r in rows}
     for system in args.systems:
         for seed in args.seeds:
@@ -180,8 +204,8 @@ def main(argv=None) -> int:
             rows.append(row)
             print(json.dumps({k: row[k] for k in ("system", "seed", "certified", "coverage", "leak", "seconds")}),
                   file=sys.stderr, flush=True)
-            _write(out, info, rows, args.rounds, args.name)
-    _write(out, info, rows, args.rounds, args.name)
+            _write(out, info, rows, args.rounds, args.name, note)
+    _write(out, info, rows, args.rounds, args.name, note)
     return 0
 
 
@@ -191,14 +215,16 @@ def _file_stem(text: str) -> str:
     return text
 
 
-def _write(out: Path, info: dict, rows: list[dict], rounds: int, name: str = "seeds") -> None:
+def _write(out: Path, info: dict, rows: list[dict], rounds: int, name: str = "seeds", note: str | None = None) -> None:
     order = {s: i for i, s in enumerate([*SYSTEMS, *dict.fromkeys(r["system"] for r in rows)])}
     rows = sorted(rows, key=lambda r: (order[r["system"]], r["seed"]))
     summary = summarize(rows)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / f"{name}.json").write_text(json.dumps({"machine": info, "rounds": rounds, "rows": rows, "summary": summary},
-                                                 indent=2))
-    (out / f"{name}.md").write_text(table(info, rows, summary, rounds))
+    data = {"machine": info, "rounds": rounds, "rows": rows, "summary": summary}
+    if note:
+        data["note"] = note
+    for path, text in ((out / f"{name}.json", json.dumps(data, indent=2)),
+                       (out / f"{name}.md", table(info, rows, summary, rounds, note))):
+        atomic_write_bytes(path, lambda handle, text=text: handle.write(text.encode()))
 
 
 if __name__ == "__main__":

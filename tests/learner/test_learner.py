@@ -367,3 +367,45 @@ def test_no_restart_when_c_never_empties():
     trainer.run()
     assert trainer.history.restarts == []
     assert trainer.lr == trainer.config.lr == TrainConfig().lr
+
+
+def test_focused_samples_stay_in_c_walk_toward_smaller_c_and_stay_out_of_the_statistics():
+    """The focused samples (TrainConfig.focus_samples): every point lies in S and in C, a step never raises a
+    point's c while the network is fixed, they join the feasibility loss, and the violation statistics that the eps
+    adaptation reads are those of the uniform samples alone."""
+    system = get_system("double_integrator")
+    trainer = Trainer(system, TrainConfig(**SMALL, focus_samples=64, focus_radius=0.05))
+    with torch.no_grad():
+        trainer.barrier.mlp.layers[-1].bias.fill_(0.3)  # C = {h >= 0.09}: a part of S, with violations at its edge
+    x_s, v_s = trainer.pool.subset(256, trainer.generator)
+    x, values = trainer._focus(x_s, v_s)
+    assert len(x) == 64
+    c0, h_theta0 = trainer._condition(x, values)
+    assert bool((h_theta0 >= 0).all())
+    for _ in range(30):
+        x, values = trainer._focus(x_s, v_s)
+    c1, h_theta1 = trainer._condition(x, values)
+    assert bool((h_theta1 >= 0).all()) and bool((system.h_values(x.numpy()) >= 0).all())
+    assert bool((c1 <= c0 + 1e-12).all()) and float(c1.mean()) < float(c0.mean())
+    # the values carried with the points are the system's at the points
+    fresh = system.evaluate(x.numpy())
+    for key, v in fresh.items():
+        np.testing.assert_allclose(values[key].numpy(), v, rtol=1e-12, atol=1e-12)
+    # in the loss, not in the statistics
+    plain = Trainer(system, TrainConfig(**SMALL))
+    plain.barrier.mlp.load_state_dict(trainer.barrier.mlp.state_dict())
+    plain.generator.set_state(trainer.generator.get_state())
+    plain.pool = trainer.pool
+    state = trainer.generator.get_state()
+    _, feas_focus, stats_focus = trainer.losses()
+    plain.generator.set_state(state)
+    _, feas_plain, stats_plain = plain.losses()
+    assert stats_focus == stats_plain
+    assert float(feas_focus.detach()) != float(feas_plain.detach())
+
+
+@pytest.mark.parametrize("bad", [dict(focus_samples=-1), dict(focus_radius=0.0), dict(focus_radius=float("nan")),
+                                 dict(focus_samples=1.5)])
+def test_config_rejects_bad_focus_settings(bad):
+    with pytest.raises(ValueError, match="focus"):
+        TrainConfig(**bad)
