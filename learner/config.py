@@ -78,13 +78,6 @@ class TrainConfig:
     # Measured (docs/training.md, eleventh session): pendulum_lqr seed 2's second candidate 58.1 % of S (55.3 % without),
     # the loop's certificate 91.50 % of the kernel (91.08 %).
     dip_homotopy: float = 2.0
-    # Focused samples (0: off): a persistent set of this many points of C that every step moves toward smaller c by a
-    # random-walk descent (a Gaussian proposal of std ``focus_radius`` times the width of S's box, kept when it stays in
-    # C and lowers c), trained with the hard set's exit weight beside the uniform samples.  Uniform samples of a
-    # high-dimensional C rarely land where c is smallest; these find it, as adversarial training does for Lyapunov
-    # networks (Yang et al., ICML 2024).  A point that leaves C is replaced by a fresh sample of C.
-    focus_samples: int = 0
-    focus_radius: float = 0.02
     seed: int = 0
     log_every: int = 10
 
@@ -122,9 +115,6 @@ class TrainConfig:
             raise ValueError("0 < shrink_factor <= 1 and shrink_volume_boost >= 1 are required")
         if not (self.input_homotopy >= 1 and self.dip_homotopy >= 1 and 0 < self.homotopy_fraction <= 1):
             raise ValueError("input_homotopy and dip_homotopy must be >= 1 and 0 < homotopy_fraction <= 1")
-        if not (isinstance(self.focus_samples, int) and 0 <= self.focus_samples <= 1_000_000
-                and _finite(self.focus_radius) and 0 < self.focus_radius <= 1):
-            raise ValueError("focus_samples must be an integer in [0, 10^6] and 0 < focus_radius <= 1")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
         # Weights and the band of Omega_beta: a negative weight turns the loss it scales around, NaN or inf poisons

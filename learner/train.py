@@ -97,8 +97,6 @@ class Trainer:
         self.history = History()
         self.hard_x = torch.zeros((0, system.n), dtype=torch.float64)
         self.hard_values: dict = {}
-        self.focus_x = torch.zeros((0, system.n), dtype=torch.float64)  # the focused samples (config.focus_samples)
-        self.focus_values: dict = {}
         if hard_set is not None and len(hard_set):
             self.add_hard_points(hard_set)
             self._block = None  # training's own steps are not a fine-tune
@@ -151,59 +149,7 @@ class Trainer:
             batches = [(x_s, v_s, cfg.exit_weight)]
         if len(self.hard_x):
             batches.append((self.hard_x, self.hard_values, cfg.hard_exit_weight))
-        if cfg.focus_samples > 0:
-            x_f, v_f = self._focus(x_s, v_s)
-            if len(x_f):
-                batches.append((x_f, v_f, cfg.hard_exit_weight))
         return batches
-
-    def _condition(self, x: torch.Tensor, values: dict) -> tuple[torch.Tensor, torch.Tensor]:
-        """c and h_theta at ``x`` with the training's vertices, without a graph."""
-        with torch.enable_grad():
-            c, h_theta = self.barrier.condition_torch(x, values, create_graph=False, vertices=self.training_vertices())
-        return c.detach(), h_theta.detach()
-
-    def _focus(self, x_s: torch.Tensor, v_s: dict) -> tuple[torch.Tensor, dict]:
-        """Move the focused samples one random-walk step toward smaller c inside C; return them (see TrainConfig).
-
-        Points of the set that have left C are replaced by this step's uniform samples that lie in C. Each point
-        proposes x + N(0, (focus_radius * width of S's box)^2), clipped to that box, and moves there when the
-        proposal lies in S and in C and has a smaller c. No gradient of the system is needed: f, g and h are
-        evaluated at the proposals as at the pool's samples.
-        """
-        cfg = self.config
-        system = self.system
-        x, values = self.focus_x, self.focus_values
-        if len(x):
-            c, h_theta = self._condition(x, values)
-            keep = h_theta >= 0
-            x, values, c = x[keep], {k: v[keep] for k, v in values.items()}, c[keep]
-        else:
-            c = torch.zeros(0, dtype=torch.float64)
-        missing = cfg.focus_samples - len(x)
-        if missing > 0:
-            with torch.no_grad():
-                inside = (v_s["h"] - self.barrier.delta(x_s)) >= 0
-            fresh = torch.nonzero(inside).squeeze(1)[:missing]
-            if len(fresh):
-                x_new, v_new = x_s[fresh], {k: v[fresh] for k, v in v_s.items()}
-                c_new, _ = self._condition(x_new, v_new)
-                x = torch.cat([x, x_new])
-                values = {k: torch.cat([values[k], v_new[k]]) if k in values else v_new[k] for k in v_new}
-                c = torch.cat([c, c_new])
-        if len(x) == 0:
-            return x, values
-        lo, hi = (torch.as_tensor(b, dtype=torch.float64) for b in system.safe_set_bounds())
-        step = cfg.focus_radius * (hi - lo)
-        noise = torch.randn(x.shape, generator=self.generator, dtype=torch.float64)
-        proposal = torch.minimum(torch.maximum(x + step * noise, lo), hi)
-        v_p = {k: torch.as_tensor(v) for k, v in system.evaluate(proposal.numpy()).items()}
-        c_p, h_theta_p = self._condition(proposal, v_p)
-        move = (v_p["h"] >= 0) & (h_theta_p >= 0) & (c_p < c)
-        x = torch.where(move[:, None], proposal, x)
-        values = {k: torch.where(move.reshape((-1,) + (1,) * (v.dim() - 1)), v_p[k], v) for k, v in values.items()}
-        self.focus_x, self.focus_values = x, values
-        return x, values
 
     def losses(self, phase: str = "pareto"):
         """(L_vol, L_feas, stats) on a fresh subset of the pool and the hard set, for a step of ``phase``."""
@@ -220,9 +166,6 @@ class Trainer:
         parts = [feasibility_terms(self.barrier, x, v, self.margin, cfg.band, w, vertices)
                  for x, v, w in self._feasibility_batches(x_s, v_s)]
         hinge, counted, c = (torch.cat([p[i] for p in parts]) for i in range(3))
-        # The statistics (and the eps adaptation that reads them) are of the uniform samples and the hard set: the
-        # focused samples seek out violations, so their share says nothing about C's.
-        stat_count = len(c) - (len(self.focus_x) if cfg.focus_samples > 0 else 0)
         if cfg.feasibility_per == "S" and phase != "feasibility":
             # Per sample of S (an option, not the default) where the two losses are traded: L_feas is an
             # integral over C, as L_vol is one over S, so shrinking C lowers it. Per sample of C the violators
@@ -237,8 +180,7 @@ class Trainer:
         loss_feas = hinge.sum() / max(denominator, 1)
         stats = {
             "volume_fraction": float(inside.double().mean()),
-            "violation_fraction": float(((c.detach()[:stat_count] < self.margin) & counted[:stat_count]).sum()
-                                        / max(int(counted[:stat_count].sum()), 1)),
+            "violation_fraction": float(((c.detach() < self.margin) & counted).sum() / max(int(counted.sum()), 1)),
         }
         return loss_vol, loss_feas, stats
 

@@ -79,6 +79,26 @@ class Interval:
         hi = lo if hi is None else np.asarray(hi, dtype=float)
         self.lo, self.hi = _fix(lo, hi)
 
+    @classmethod
+    def _own(cls, lo, hi) -> "Interval":
+        """An interval of two fresh arrays that nothing else holds (the results of an operation), fixed in place.
+
+        The same sides as ``Interval(lo, hi)`` (NaN and a lo of +inf become -inf, a hi of -inf becomes +inf), without
+        the copies: the check is one reduction per side, and only a side that has something to fix is written.
+        Anything but two distinct writable float arrays of one shape goes through the plain constructor.
+        """
+        if not (type(lo) is np.ndarray and type(hi) is np.ndarray and lo.ndim and lo.shape == hi.shape
+                and lo.dtype == np.float64 and hi.dtype == np.float64 and lo.flags.writeable and hi.flags.writeable
+                and lo.size and not np.shares_memory(lo, hi)):
+            return cls(lo, hi)
+        if not lo.max() < _INF:  # NaN propagates through max: any NaN or +inf fails the test
+            lo[~(lo < _INF)] = -_INF
+        if not hi.min() > -_INF:
+            hi[~(hi > -_INF)] = _INF
+        out = cls.__new__(cls)
+        out.lo, out.hi = lo, hi
+        return out
+
     def __repr__(self) -> str:
         return f"Interval(lo={self.lo!r}, hi={self.hi!r})"
 
@@ -144,23 +164,41 @@ def neg(a: Interval) -> Interval:
 def add(a: Interval, b: Interval) -> Interval:
     """Return a + b, rounded outward."""
     with np.errstate(invalid="ignore", over="ignore"):
-        return Interval(down(a.lo + b.lo), up(a.hi + b.hi))
+        return Interval._own(down(a.lo + b.lo), up(a.hi + b.hi))
 
 
 def sub(a: Interval, b: Interval) -> Interval:
     """Return a - b, rounded outward."""
     with np.errstate(invalid="ignore", over="ignore"):
-        return Interval(down(a.lo - b.hi), up(a.hi - b.lo))
+        return Interval._own(down(a.lo - b.hi), up(a.hi - b.lo))
 
 
 def mul(a: Interval, b: Interval) -> Interval:
     """Return a * b, rounded outward; 0 * inf makes the result unbounded (never a claim)."""
     with np.errstate(invalid="ignore", over="ignore"):
         p1, p2, p3, p4 = a.lo * b.lo, a.lo * b.hi, a.hi * b.lo, a.hi * b.hi
-        # np.minimum propagates NaN, which _fix turns into an unbounded side.
-        lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
-        hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
-        return Interval(down(lo), up(hi))
+        if not (type(p1) is np.ndarray and p1.ndim and p1.shape == p2.shape == p3.shape == p4.shape):
+            # np.minimum propagates NaN, which _fix turns into an unbounded side.
+            lo = np.minimum(np.minimum(p1, p2), np.minimum(p3, p4))
+            hi = np.maximum(np.maximum(p1, p2), np.maximum(p3, p4))
+            return Interval(down(lo), up(hi))
+        # The same numbers as above, in the four products' own memory: min and max of the same four floats (NaN
+        # propagating), then down and up as written there, x -+ (|x| 2^-52 + 2^-1074).
+        lo = np.minimum(p1, p2)
+        hi = np.maximum(p1, p2, out=p1)
+        np.minimum(lo, p3, out=lo)
+        np.minimum(lo, p4, out=lo)
+        np.maximum(hi, p3, out=hi)
+        np.maximum(hi, p4, out=hi)
+        for x, t, sign in ((lo, p2, -1.0), (hi, p3, 1.0)):
+            np.abs(x, out=t)
+            t *= _EPS
+            t += _DENORM
+            if sign < 0:
+                x -= t
+            else:
+                x += t
+        return Interval._own(lo, hi)
 
 
 def scale(a: Interval, k: float) -> Interval:
@@ -457,7 +495,7 @@ def isum(a: Interval, axis: int) -> Interval:
         hi = np.sum(np.broadcast_to(a.hi, a.shape), axis=axis)
         elo = g * np.sum(np.abs(np.broadcast_to(a.lo, a.shape)), axis=axis) + n * _TINY
         ehi = g * np.sum(np.abs(np.broadcast_to(a.hi, a.shape)), axis=axis) + n * _TINY
-        return Interval(down(lo - up(elo)), up(hi + up(ehi)))
+        return Interval._own(down(lo - up(elo)), up(hi + up(ehi)))
 
 
 def sum_up(t: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -501,6 +539,6 @@ def linear(X: Interval, W: np.ndarray, b: np.ndarray | None = None) -> Interval:
         rad = (rprod + g * mag) * (1 + g) + (d + 2) * _TINY
         # mid and mag come from two products that may sum in different orders (a gemv for one row and a gemm):
         # near the float range mid can overflow to inf with mag finite, and [inf, inf] is dropped by Interval.
-        return Interval(mid - rad, mid + rad)
+        return Interval._own(mid - rad, mid + rad)
 
 

@@ -154,8 +154,6 @@ def build_parser():
     p.add_argument("--lambda-vol", type=_nonnegative_float, default=d.lambda_vol)
     p.add_argument("--input-homotopy", type=_finite_float, default=d.input_homotopy,
                    help="training sees U scaled by this about its centre at first, falling to 1 over the first half (1: off)")
-    p.add_argument("--focus-samples", type=int_at_least(0, 1_000_000), default=d.focus_samples,
-                   help="points of C that each step walks toward smaller c, trained beside the uniform samples (0: off)")
     p.add_argument("--beta", type=_finite_float, default=d.beta)
     p.add_argument("--eps-lb", type=_finite_float, default=d.eps_lb)
     p.add_argument("--eps-ub", type=_nonnegative_float, default=d.eps_ub)
@@ -262,7 +260,6 @@ def _config_from_args(args):
             lambda_feas=args.lambda_feas,
             lambda_vol=args.lambda_vol,
             input_homotopy=args.input_homotopy,
-            focus_samples=args.focus_samples,
             beta=args.beta,
             eps_lb=args.eps_lb,
             eps_ub=args.eps_ub,

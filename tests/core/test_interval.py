@@ -172,6 +172,59 @@ def test_multiplication_signs_and_zero_times_inf():
     assert inf.lo[0] == -np.inf and inf.hi[0] == np.inf
 
 
+def _reference_mul(a: Interval, b: Interval) -> Interval:
+    """The product as first written: four corner products, their min and max, rounded outward, then the fix-up."""
+    with np.errstate(invalid="ignore", over="ignore"):
+        p = [a.lo * b.lo, a.lo * b.hi, a.hi * b.lo, a.hi * b.hi]
+        lo = np.minimum(np.minimum(p[0], p[1]), np.minimum(p[2], p[3]))
+        hi = np.maximum(np.maximum(p[0], p[1]), np.maximum(p[2], p[3]))
+        return Interval(iv.down(lo), iv.up(hi))
+
+
+def test_multiplication_in_place_is_the_reference_product_bit_for_bit():
+    """``mul`` computes in the corner products' own memory and fixes its sides in place (``Interval._own``): the same
+    floats as the plain formula, on every sign, zero, infinity, NaN, overflow and subnormal, with broadcasting, 0-d
+    operands and sides of different shapes falling back to it; the operands are never written."""
+    rng = np.random.default_rng(RNG_SEED)
+    special = np.array([0.0, -0.0, np.inf, -np.inf, np.nan, 1e308, -1e308, 5e-324, -5e-324, 1.0, -1.0, 1e-300])
+
+    def draw(shape):
+        x = rng.standard_normal(shape) * 10.0 ** rng.integers(-300, 300, shape)
+        mask = rng.random(shape) < 0.25
+        x[mask] = rng.choice(special, int(mask.sum()))
+        return x
+
+    cases = []
+    for shape in [(997,), (40, 7), (3, 4, 5)]:
+        for _ in range(20):
+            a0, a1, b0, b1 = (draw(shape) for _ in range(4))
+            cases.append((Interval(np.minimum(a0, a1), np.maximum(a0, a1)), Interval(np.minimum(b0, b1), np.maximum(b0, b1))))
+            cases.append((Interval(a0, a1), Interval(b0, b1)))  # inverted and NaN sides as well
+    cases.append((Interval(rng.random((5, 1)), rng.random((5, 1)) + 1), Interval(rng.random((1, 4)), 2.0)))
+    cases.append((Interval(2.0, 3.0), Interval(-1.0, 4.0)))
+    cases.append((Interval(np.zeros(3), 1.0), Interval(np.ones(3), np.full(3, 2.0))))
+    for a, b in cases:
+        before = [x.copy() for x in (a.lo, a.hi, b.lo, b.hi)]
+        got, want = iv.mul(a, b), _reference_mul(a, b)
+        assert np.array_equal(np.broadcast_to(got.lo, want.shape), np.broadcast_to(want.lo, want.shape))
+        assert np.array_equal(np.broadcast_to(got.hi, want.shape), np.broadcast_to(want.hi, want.shape))
+        assert not np.isnan(got.lo).any() and not np.isnan(got.hi).any()
+        for x, y in zip(before, (a.lo, a.hi, b.lo, b.hi)):
+            assert np.array_equal(x, y, equal_nan=True)
+
+
+def test_own_fixes_in_place_and_copies_what_it_may_not_write():
+    lo, hi = np.array([np.nan, np.inf, 1.0]), np.array([np.nan, -np.inf, 2.0])
+    out = Interval._own(lo, hi)
+    assert out.lo is lo and out.hi is hi
+    assert out.lo.tolist() == [-np.inf, -np.inf, 1.0] and out.hi.tolist() == [np.inf, np.inf, 2.0]
+    frozen = np.array([np.nan, 1.0])
+    frozen.flags.writeable = False
+    shared = Interval._own(frozen, frozen)  # not writable, one array for both sides: the plain constructor
+    assert shared.lo.tolist() == [-np.inf, 1.0] and shared.hi.tolist() == [np.inf, 1.0]
+    assert np.isnan(frozen[0])
+
+
 def test_rounding_is_outward():
     """0.1 + 0.2 has no exact float: the interval must strictly contain the rounded result."""
     s = iv.add(Interval(np.array([0.1])), Interval(np.array([0.2])))
