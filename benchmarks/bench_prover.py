@@ -156,8 +156,8 @@ def _markdown(info: dict, data: dict) -> str:
 
 def main() -> None:
     p = ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--dims", type=int_at_least(1, MAX_PROOF_DIM), nargs="+", default=[2, 3, 4, 6],
-                   help=f"state dimensions, 1..{MAX_PROOF_DIM} (the prover's range)")
+    p.add_argument("--dims", type=int_at_least(1, MAX_PROOF_DIM), nargs="*", default=[2, 3, 4, 6],
+                   help=f"state dimensions, 1..{MAX_PROOF_DIM} (the prover's range; none: with --models, only those)")
     p.add_argument("--widths", type=int_at_least(1, MAX_WIDTH), nargs="+", default=[16, 32, 64])
     p.add_argument("--seconds", type=float_in(0.0, strict=True), default=300.0, help="proof budget per case")
     p.add_argument("--out", default="benchmarks/results/prover")

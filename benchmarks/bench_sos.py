@@ -24,7 +24,7 @@ from certify.run import CertifyOptions, certify_barrier
 from learner.sos import SOSConfig
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.sos_loop import run_sos
-from pcbf_verify.checkpoint import load_model
+from pcbf_verify.checkpoint import atomic_write_bytes, load_model
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems import get_system
 
@@ -95,6 +95,22 @@ def markdown(rows: list[dict], info: dict, command: str) -> str:
     return "\n".join(lines) + "\n"
 
 
+def refresh_pcbf(out: Path) -> None:
+    """Replace the PCBF rows of out/sos.json by the committed reports' numbers; rewrite sos.md (its tail is kept)."""
+    saved = out / "sos.json"
+    try:
+        data = json.loads(saved.read_text())
+        rows = [pcbf_row(r["system"]) if r["method"].startswith("PCBF") else r for r in data["rows"]]
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise InputError(f"--refresh-pcbf: cannot read the rows of {saved} or a committed report ({exc!r})") from None
+    data["rows"] = rows
+    old = (out / "sos.md").read_text() if (out / "sos.md").exists() else ""
+    tail = old[old.index("\n## "):] if "\n## " in old else ""
+    text = markdown(rows, data["machine"], data["command"]).rstrip("\n") + "\n" + tail
+    for path, body in ((saved, json.dumps(data, indent=1)), (out / "sos.md", text)):
+        atomic_write_bytes(path, lambda handle, body=body: handle.write(body.encode()))
+
+
 def _degree(text: str) -> int:
     """An SOS degree as pcbf-train --method sos takes it: an even integer in 2..16 (learner.sos.SOSConfig)."""
     value = int_at_least(2, 16)(text)
@@ -111,7 +127,12 @@ def main(argv=None) -> None:
     p.add_argument("--min-gain", type=float, default=0.5, help="coverage points a higher degree must add to go on")
     p.add_argument("--max-synthesis", type=float, default=600.0, help="no higher degree after a synthesis this long")
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
+    p.add_argument("--refresh-pcbf", action="store_true",
+                   help="run nothing: re-read the PCBF rows of sos.json from the committed reports (after they were "
+                        "regenerated) and rewrite sos.md, keeping its text below the table")
     args = p.parse_args(argv)
+    if args.refresh_pcbf:
+        return refresh_pcbf(Path(args.out))
     for name in args.systems:  # the PCBF's row is read from its committed report: refuse before any synthesis
         get_system(name)
         if not (ROOT / "reports" / name / "certificate.json").is_file():

@@ -397,7 +397,19 @@ MAX_LOOP_TICKS = 40  # beyond this many rounds, label every k-th one only
 
 
 def _loop_tick_label(row: dict) -> str:
-    return str(row["round"]) if row["kind"] == "round" else f"{row['round']}\n{row['kind']}"
+    """The round's number; under it a scale check's factor (x0.98) or the kind of any other row."""
+    if row["kind"] == "round":
+        return str(row["round"])
+    kind = row["kind"]
+    if kind.startswith("scale "):
+        kind = "\u00d7" + kind[len("scale "):]
+    return f"{row['round']}\n{kind}"
+
+
+def _growth_rows(rows: list[dict]) -> np.ndarray:
+    """Which rows are growth rounds: rounds run after the first certified round (pcbf_verify.app.loop: _grow)."""
+    first = next((i for i, r in enumerate(rows) if r["kind"] == "round" and r["certified"]), None)
+    return np.array([first is not None and i > first and r["kind"] == "round" for i, r in enumerate(rows)], dtype=bool)
 
 
 def loop_figure(cert: dict, folder: Path) -> str | None:
@@ -414,6 +426,7 @@ def loop_figure(cert: dict, folder: Path) -> str | None:
     cex = np.array([r["counterexamples"] for r in rows], dtype=float)
     certified = np.array([r["certified"] for r in rows], dtype=bool)
     held = loop_held_index(loop)
+    growth = _growth_rows(rows)
 
     fig = Figure(figsize=(max(6.0, min(12.0, 0.45 * len(rows) + 3.0)), 5.2))
     top = fig.add_subplot(2, 1, 1)
@@ -432,6 +445,8 @@ def loop_figure(cert: dict, folder: Path) -> str | None:
     bottom.axhline(0.0 if margin is None else margin, color="black", linewidth=0.8, linestyle="dashed")
     bottom.set_ylabel("min c on the grid", fontsize=9)
     for ax, values in ((top, size), (bottom, min_c)):
+        for i in np.flatnonzero(growth):
+            ax.axvspan(i - 0.5, i + 0.5, color="#ffd92f", alpha=0.18, linewidth=0, zorder=0)
         ok = certified & np.isfinite(values)
         ax.plot(x[ok], values[ok], "*", color="#4daf4a", markersize=13, markeredgecolor="#1b5e20", zorder=5)
         if held is not None and np.isfinite(values[held]):
@@ -453,6 +468,10 @@ def loop_figure(cert: dict, folder: Path) -> str | None:
     if held is not None:
         handles.append(Line2D([], [], linestyle="none", marker="o", markersize=12, markerfacecolor="none",
                               markeredgecolor="black", label="in the model file"))
+    if growth.any():
+        handles.append(Patch(facecolor="#ffd92f", alpha=0.35, label="growth round\n(after the first certificate)"))
+    if any(r["kind"].startswith("scale ") for r in rows):
+        handles.append(Line2D([], [], linestyle="none", label="\u00d7s: scale check, h \u2212 s\u00b2 MLP\u00b2"))
     top.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.12, 1.0), fontsize=8, frameon=False)
     top.set_title("Learn–verify loop (from the model file)", fontsize=10)
     return _save(fig, folder, "loop")

@@ -140,7 +140,8 @@ def test_loop_figure_draws_the_rounds(example, tmp_path, monkeypatch):
     ring = [line for line in top.lines if line.get_marker() == "o" and line.get_linestyle() == "None"]
     assert list(ring[0].get_xdata()) == [len(raw["rounds"]) - 1]  # the scaled network is the one in the file
     labels = [t.get_text() for t in bottom.get_xticklabels()]
-    assert labels[-1] == f"{scaled['round']}\nscale 0.995" and labels[0] == str(raw["rounds"][0]["round"])
+    assert labels[-1] == f"{scaled['round']}\n\u00d70.995" and labels[0] == str(raw["rounds"][0]["round"])
+    assert not any(a.patches for a in (top, bottom))  # no growth rounds here: no shaded span
     md, _ = render_appendix(cert, ["loop"])
     assert f"certified in round {scaled['round']} (scale 0.995)" in md and "1 further check(s) (scale 0.995)" in md
 
@@ -259,3 +260,26 @@ def test_without_a_kernel_the_loop_shows_the_area_of_c(tmp_path, monkeypatch):
     top = drawn["loop"].axes[0]
     assert top.get_ylabel() == "area of C"
     np.testing.assert_allclose(top.lines[0].get_ydata(), [10.0, 11.0, 12.0])
+
+
+def test_loop_figure_shades_the_growth_rounds(example, tmp_path, monkeypatch):
+    """Rounds after the first certified round are growth rounds (pcbf_verify.app.loop: _grow): shaded, in the legend."""
+    raw = copy.deepcopy(example.payload["loop"])
+    rounds = [r for r in raw["rounds"] if r.get("kind", "round") == "round"]
+    cut = next(i for i, r in enumerate(rounds) if r["certified"])
+    last = rounds[cut]
+    grown = [{**last, "round": last["round"] + k, "certified": k == 2, "area_C": last["area_C"] + k} for k in (1, 2)]
+    raw["rounds"] = rounds[: cut + 1] + grown
+    raw["best"] = {**raw["best"], "round": grown[-1]["round"], "area_C": grown[-1]["area_C"]}
+    cert = with_loop(raw)
+    drawn = {}
+    original = figures._save
+    monkeypatch.setattr(figures, "_save", lambda fig, folder, stem: drawn.setdefault(stem, fig) and original(fig, folder, stem))
+    assert figures.loop_figure(cert, tmp_path) == "loop"
+    top, bottom = drawn["loop"].axes[:2]
+    assert figures._growth_rows(loop_record(cert)["rounds"]).tolist() == [False] * (cut + 1) + [True, True]
+    for ax in (top, bottom):
+        spans = [p.get_x() for p in ax.patches]
+        assert spans == pytest.approx([cut + 0.5, cut + 1.5])
+    legend = [t.get_text() for t in top.get_legend().get_texts()]
+    assert any(t.startswith("growth round") for t in legend)
