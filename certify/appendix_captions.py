@@ -149,10 +149,11 @@ def figure_caption(stem: str, cert: dict) -> list[Seg]:
         return [T("Training history from the model file: every numeric series it records, by record index"), *count,
                 T(". The losses should settle by the last records.")]
     if stem == "loop":
-        return [T("Learn–verify loop, one point per round in the order run (scale checks labelled by their kind): "
-                  "coverage of the viability kernel, or the area of C where no kernel is known (top); the smallest c "
-                  "on the loop's grid and the number of counterexamples (bottom). Filled stars mark certified rounds, "
-                  "the ring the round whose network the model file holds.")]
+        return [T("Learn–verify loop, one point per round in the order run (scale checks labelled by their factor, "
+                  "×s): coverage of the viability kernel, or the area of C where no kernel is known (top); the "
+                  "smallest c on the loop's grid and the number of counterexamples (bottom). Filled stars mark "
+                  "certified rounds, the ring the round whose network the model file holds, yellow bands the growth "
+                  "rounds after the first certificate.")]
     if stem == "robust_proof":
         level = (cert.get("robust") or {}).get("level")
         return [T("Boxes of the robust proof on the inflated set {"), H_THETA, T(" "), GEQ, T(" "), N(level),

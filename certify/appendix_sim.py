@@ -10,7 +10,7 @@ import re
 from typing import Any
 
 from certify.appendix_captions import figure_caption
-from certify.loop_record import events_record, loop_held_index, loop_record
+from certify.loop_record import events_record, growth_rows, loop_held_index, loop_record
 from certify.render import H_THETA, B, C, Doc, M, N, Seg, T, prose, value_cell, vector_text
 
 MAX_COUNTEREXAMPLE_ROWS = 10  # rows shown in a table; certificate.json keeps all of them
@@ -218,7 +218,7 @@ def closed_loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
              T(" Settings: " + " ".join(notes) if notes else ""))
     if "closed_loop" in figure_names:
         doc.figures([("closed_loop", figure_caption("closed_loop", cert))], width="\\linewidth",
-                    height="0.62\\textheight")
+                    height="0.5\\textheight")
 
 
 def _loop_intro(doc: Doc, loop: dict) -> None:
@@ -235,6 +235,12 @@ def _loop_intro(doc: Doc, loop: dict) -> None:
              T("); counterexamples joined the training set before the next fine-tune, and a round is certified when "
                "both proofs passed on a non-empty C. The verdict above rests on this run's own checks, not on the "
                "loop's."))
+    growth = [r["round"] for r, g in zip(rounds, growth_rows(rounds)) if g]
+    if growth:
+        span = f"round {growth[0]}" if len(growth) == 1 else f"rounds {growth[0]}–{growth[-1]}"
+        doc.para(T(f"{len(growth)} growth round(s) followed the first certificate ({span}, kind growth in the table): "
+                   "each expanded the last certified network by Pareto steps toward a larger C and checked it again; "
+                   "the largest certified set was kept."))
 
 
 def _loop_held(doc: Doc, loop: dict, held: int | None) -> None:
@@ -274,13 +280,15 @@ def loop_block(doc: Doc, cert: dict, figure_names: list[str]) -> None:
     head = ["round", "kind", *(["coverage %", "leak"] if with_kernel else ["area of C"]), "min c", "cex", "proof",
             "certified", "seconds", "train m"]
     body = []
+    growth = growth_rows(rounds)
     for i, r in enumerate(rounds):
         size = [[N(None if r["coverage"] is None else 100 * r["coverage"])], [N(r["leak"])]] if with_kernel \
             else [[N(r["area_C"])]]
-        body.append([[N(r["round"])], [T(r["kind"])], *size, [N(r["min_margin"])], [N(r["counterexamples"])],
+        body.append([[N(r["round"])], [T("growth" if growth[i] else r["kind"])], *size, [N(r["min_margin"])], [N(r["counterexamples"])],
                      [T(r["proof"] or "n/a")], [B("yes (in file)")] if i == held else [N(r["certified"])],
                      [N(None if r["seconds"] is None else round(r["seconds"], 2))], [N(r["train_margin"])]])
-    doc.table(head, body, "rl" + "r" * (len(head) - 6) + "llrr", size="footnotesize")
+    # A long loop in the smallest size, so that a certified report keeps to four pages.
+    doc.table(head, body, "rl" + "r" * (len(head) - 6) + "llrr", size="scriptsize" if len(rounds) > 12 else "footnotesize")
     doc.para(T("Columns: min c = the smallest c on the loop's grid of C (n/a: C empty), cex = counterexamples found, "
                "proof = the interval proof of the condition (not run after a counterexample), train m = the margin "
                "training aimed for."))

@@ -41,9 +41,11 @@ class CertifyOptions:
     margin: float = 0.0
     grid: int = 1000
     starts: int = 100
-    proof_max_boxes: int = 2_000_000
-    # The learn-verify loop's round proof has a backstop of 300 s (pcbf_verify.app.loop.LoopConfig): with the same
-    # here, a barrier the loop certified is confirmed by pcbf-certify's defaults (a 3-D proof takes 40-100 s).
+    # The proof's budget is its time; the box cap bounds its memory (every decided box is kept for the report:
+    # 12.8 million boxes of a 6-D proof peaked at 2.4 GB).  The learn-verify loop's round proof has a backstop of
+    # 300 s (pcbf_verify.app.loop.LoopConfig): with the same here, a barrier the loop certified is confirmed by
+    # pcbf-certify's defaults (a 3-D proof takes 40-100 s; the committed 6-D SOS barrier 210 s).
+    proof_max_boxes: int = 20_000_000
     proof_max_seconds: float = 300.0
     accept_statistical: bool = False
     statistical_samples: int = 100_000

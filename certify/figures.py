@@ -18,7 +18,7 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.patches import Patch
 
-from certify.loop_record import loop_held_index, loop_record
+from certify.loop_record import growth_rows, loop_held_index, loop_record
 
 FIGURE_ORDER = ("sets", "margin", "proof", "robust_proof", "closed_loop", "training", "loop")
 SET_RESOLUTION = 401  # points per axis for the set and margin figures drawn from a barrier
@@ -406,12 +406,6 @@ def _loop_tick_label(row: dict) -> str:
     return f"{row['round']}\n{kind}"
 
 
-def _growth_rows(rows: list[dict]) -> np.ndarray:
-    """Which rows are growth rounds: rounds run after the first certified round (pcbf_verify.app.loop: _grow)."""
-    first = next((i for i, r in enumerate(rows) if r["kind"] == "round" and r["certified"]), None)
-    return np.array([first is not None and i > first and r["kind"] == "round" for i, r in enumerate(rows)], dtype=bool)
-
-
 def loop_figure(cert: dict, folder: Path) -> str | None:
     """Draw the learn-verify loop's rounds (coverage or area of C, min c, counterexamples, certified); return the stem."""
     loop = loop_record(cert)
@@ -426,7 +420,7 @@ def loop_figure(cert: dict, folder: Path) -> str | None:
     cex = np.array([r["counterexamples"] for r in rows], dtype=float)
     certified = np.array([r["certified"] for r in rows], dtype=bool)
     held = loop_held_index(loop)
-    growth = _growth_rows(rows)
+    growth = np.array(growth_rows(rows), dtype=bool)
 
     fig = Figure(figsize=(max(6.0, min(12.0, 0.45 * len(rows) + 3.0)), 5.2))
     top = fig.add_subplot(2, 1, 1)

@@ -140,6 +140,12 @@ def loop_record(cert: dict) -> dict | None:
             "margin": _loop_float(loop.get("margin"))}
 
 
+def growth_rows(rounds: list[dict]) -> list[bool]:
+    """Which rows are growth rounds: rounds run after the first certified round (pcbf_verify.app.loop: _grow)."""
+    first = next((i for i, r in enumerate(rounds) if r["kind"] == "round" and r["certified"]), None)
+    return [first is not None and i > first and r["kind"] == "round" for i, r in enumerate(rounds)]
+
+
 def loop_held_index(loop: dict) -> int | None:
     """Return the position in ``loop["rounds"]`` of the certified row whose network the model file holds, or None.
 

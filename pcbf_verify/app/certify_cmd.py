@@ -82,7 +82,8 @@ def certify_parser() -> ArgumentParser:
     p.add_argument("--starts", type=int_at_least(0, MAX_STARTS), default=None,
                    help=f"IPOPT multi-starts (default 100, at most {MAX_STARTS})")
     p.add_argument("--proof-boxes", type=int_at_least(1), default=None,
-                   help="box budget of the interval proof (default 2000000)")
+                   help=f"box budget of the interval proof (default {CertifyOptions.proof_max_boxes}: it bounds the "
+                   "memory, the time budget bounds the run)")
     p.add_argument("--proof-seconds", type=float_in(0.0, strict=True), default=None,
                    help="time budget of the interval proof in seconds (default 300, the learn-verify loop's)")
     p.add_argument("--accept", choices=["statistical"], default=None,

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from certify.certification import CertifyOptions
 from certify.cluster import open_session
 from certify.distributed import cluster_checks
 from learner.rate import default_gamma
@@ -160,7 +161,8 @@ def build_parser():
     p.add_argument("--rounds", type=_nonnegative_int, default=0, help="learn-verify rounds (0: train only)")
     p.add_argument("--loop-seconds", type=_positive_float, default=None, help="time budget of the loop (with --rounds)")
     p.add_argument("--proof-boxes", type=int_at_least(1, 10**9), default=None,
-                   help=f"box budget of each round's interval proof (default {LoopConfig.proof_max_boxes}, with --rounds)")
+                   help=f"box budget of each round's interval proof (default {LoopConfig.proof_max_boxes}, with --rounds; "
+                   f"--method sos: {CertifyOptions.proof_max_boxes}, pcbf-certify's)")
     p.add_argument("--proof-seconds", type=_positive_float, default=None,
                    help=f"time backstop of each round's proof (default {LoopConfig.proof_max_seconds:g} s, with --rounds)")
     p.add_argument("--resume", action="store_true", help="continue the loop from the model file's last saved round")
@@ -172,10 +174,17 @@ def build_parser():
     return p
 
 
-def _proof_budget(args) -> dict:
-    """The LoopConfig fields that --proof-boxes and --proof-seconds set (none: the loop's defaults)."""
+def _proof_budget(args, defaults: dict | None = None) -> dict:
+    """The LoopConfig fields that --proof-boxes and --proof-seconds set (none: ``defaults``, else the loop's)."""
     given = {"proof_max_boxes": args.proof_boxes, "proof_max_seconds": args.proof_seconds}
-    return {key: value for key, value in given.items() if value is not None}
+    return {**(defaults or {}), **{key: value for key, value in given.items() if value is not None}}
+
+
+# --method sos checks one synthesized barrier per try, so each try's proof gets pcbf-certify's budget (its time,
+# 300 s; the box cap bounds memory) rather than the neural loop's 100 000 boxes a round: a 6-state polynomial barrier
+# takes millions of boxes (the committed planar quadrotor's: 12.8 million, 210 s).
+SOS_PROOF_BUDGET = {"proof_max_boxes": CertifyOptions.proof_max_boxes,
+                    "proof_max_seconds": CertifyOptions.proof_max_seconds}
 
 
 def _sos_degree(text: str) -> int:
@@ -200,7 +209,8 @@ def _run_sos(args, system, output: Path) -> int:
     kernel = kernel_from_args(args, system, "pcbf-train", quiet=args.quiet) if args.rounds > 0 else None
     try:
         result = run_sos(system, config, output, rounds=args.rounds, seed=args.seed, kernel=kernel,
-                         seconds=args.loop_seconds, verbose=not args.quiet, loop=LoopConfig(**_proof_budget(args)))
+                         seconds=args.loop_seconds, verbose=not args.quiet,
+                         loop=LoopConfig(**_proof_budget(args, SOS_PROOF_BUDGET)))
     except SynthesisError as exc:
         print(f"pcbf-train: {exc}", flush=True)
         return 1

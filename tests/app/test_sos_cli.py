@@ -88,3 +88,31 @@ def test_the_loops_edge_proof_has_the_proofs_budget():
     *_, edge, found = round_checks(object(), loop, seed=0, run=run)
     assert edge.status == "passed" and not found
     assert seen == {"max_boxes": 12_345_678, "max_seconds": 456.0}
+
+
+def test_the_sos_loop_proves_with_pcbf_certifys_budget_unless_told(tmp_path, monkeypatch):
+    """--method sos checks each try with pcbf-certify's proof budget (a 6-D polynomial barrier takes millions of
+    boxes, past the neural loop's 100 000 a round); --proof-boxes and --proof-seconds still set it."""
+    from certify.certification import CertifyOptions
+    from pcbf_verify.app.loop import LoopConfig
+
+    seen = []
+
+    class Stop(Exception):
+        pass
+
+    def fake_run_sos(system, config, output, loop=None, **kw):
+        seen.append((loop.proof_max_boxes, loop.proof_max_seconds))
+        raise Stop
+
+    monkeypatch.setattr(train_cmd, "run_sos", fake_run_sos)
+    base = [SYSTEM, "--method", "sos", "--degree", "2", "--rounds", "1", "-o", str(tmp_path / "m.pt"), "--quiet"]
+    for extra in ([], ["--proof-boxes", "777"], ["--proof-seconds", "12"]):
+        try:
+            train_cmd.main(base + extra)
+        except Stop:
+            pass
+    defaults = CertifyOptions()
+    assert seen == [(defaults.proof_max_boxes, defaults.proof_max_seconds), (777, defaults.proof_max_seconds),
+                    (defaults.proof_max_boxes, 12.0)]
+    assert defaults.proof_max_boxes > LoopConfig().proof_max_boxes

@@ -14,7 +14,7 @@ import torch
 import certify.figures as figures
 from certify.appendix import render_appendix
 from certify.certificate import validate_certificate
-from certify.loop_record import MAX_LOOP_ROWS, loop_record, loop_summary
+from certify.loop_record import MAX_LOOP_ROWS, growth_rows, loop_record, loop_summary
 from certify.report import figure_names_in, regenerate_appendix, write_report
 from pcbf_verify import NeuralBarrier, get_system
 from pcbf_verify.app.certify_cmd import certify_main, model_info_for
@@ -89,9 +89,11 @@ def test_appendix_table_and_sentence_equal_the_model_file(example):
     md, tex = render_appendix(with_loop(raw), ["sets", "training", "loop"])
     rows = loop_table(md)
     assert len(rows) == len(raw["rounds"])
-    for cells, row in zip(rows, raw["rounds"]):
+    first = next(i for i, r in enumerate(raw["rounds"]) if r.get("kind", "round") == "round" and r["certified"])
+    for i, (cells, row) in enumerate(zip(rows, raw["rounds"])):
         rnd, kind, cov, leak, min_c, cex, proof, certified, seconds, train_m = cells
-        assert int(rnd) == row["round"] and kind == row.get("kind", "round")
+        grown = i > first and row.get("kind", "round") == "round"  # a growth round: after the first certificate
+        assert int(rnd) == row["round"] and kind == ("growth" if grown else row.get("kind", "round"))
         assert close(cov, None if row["coverage"] is None else 100 * row["coverage"]) and close(leak, row["leak"])
         assert close(min_c, row["min_margin"]) and int(cex) == row["counterexamples"] and proof == row["proof"]
         assert certified.startswith("yes" if row["certified"] else "no")
@@ -277,7 +279,7 @@ def test_loop_figure_shades_the_growth_rounds(example, tmp_path, monkeypatch):
     monkeypatch.setattr(figures, "_save", lambda fig, folder, stem: drawn.setdefault(stem, fig) and original(fig, folder, stem))
     assert figures.loop_figure(cert, tmp_path) == "loop"
     top, bottom = drawn["loop"].axes[:2]
-    assert figures._growth_rows(loop_record(cert)["rounds"]).tolist() == [False] * (cut + 1) + [True, True]
+    assert growth_rows(loop_record(cert)["rounds"]) == [False] * (cut + 1) + [True, True]
     for ax in (top, bottom):
         spans = [p.get_x() for p in ax.patches]
         assert spans == pytest.approx([cut + 0.5, cut + 1.5])
