@@ -117,7 +117,7 @@ class Trainer:
         """What training changed from the configuration, for the model file beside ``config.to_dict()``."""
         return {"lr": self.lr, "margin": self.margin, "lambda_feas": self.lambda_feas,
                 "final_volume_weight": self.final_volume_weight, "gamma": float(self.barrier.alpha.gamma),
-                "input_homotopy": self.homotopy}
+                "input_homotopy": self.homotopy, "steps": int(self.step_count)}
 
     def add_hard_points(self, points: np.ndarray) -> None:
         """Counterexamples (and their neighbourhoods) that the feasibility loss always sees."""

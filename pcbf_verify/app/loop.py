@@ -523,6 +523,12 @@ def _restore(model, state: dict, system: ControlAffineSystem, config: TrainConfi
     for key in ("lr", "lambda_feas", "final_volume_weight"):  # what training had adapted when the file was written
         if isinstance(adapted.get(key), float) and adapted[key] > 0:
             setattr(trainer, key, adapted[key])
+    # The step counter and the homotopy factor together say where the input homotopy stands (Trainer.input_scale):
+    # a resumed run's fine-tunes see U itself, as the uninterrupted run's do, and its history's steps go on.
+    if isinstance(adapted.get("input_homotopy"), float) and adapted["input_homotopy"] >= 1:
+        trainer.homotopy = adapted["input_homotopy"]
+    if isinstance(adapted.get("steps"), int) and not isinstance(adapted["steps"], bool) and adapted["steps"] >= 0:
+        trainer.step_count = adapted["steps"]
     current = model.payload.get("current_state_dict")
     if isinstance(current, dict):
         trainer.barrier.mlp.load_state_dict(current)
