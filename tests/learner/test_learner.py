@@ -367,4 +367,3 @@ def test_no_restart_when_c_never_empties():
     trainer.run()
     assert trainer.history.restarts == []
     assert trainer.lr == trainer.config.lr == TrainConfig().lr
-
