@@ -177,6 +177,66 @@ def _sorted_triples(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return i, j, k, full
 
 
+@functools.lru_cache(maxsize=None)
+def _sorted_pairs(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The index pairs i <= j of n states, and for every (i, j) of n^2 the position of its sorted pair."""
+    pairs = [(i, j) for i in range(n) for j in range(i, n)]
+    position = {t: p for p, t in enumerate(pairs)}
+    full = np.array([position[tuple(sorted(t))] for t in itertools.product(range(n), repeat=2)])
+    i, j = (np.array(a) for a in zip(*pairs))
+    return i, j, full
+
+
+@functools.lru_cache(maxsize=None)
+def _compact_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """For the sorted triples (i, j, k): the pair positions of (i, j), (i, k), (j, k); for the sorted pairs (a, b)
+    and every k: the triple position of (a, b, k) sorted, as (n, pairs) (k first, the layout ``_centred`` sums)."""
+    pi, pj, pair_full = _sorted_pairs(n)
+    i, j, k, triple_full = _sorted_triples(n)
+    pair_of = pair_full.reshape(n, n)
+    triple_of = triple_full.reshape(n, n, n)
+    return pair_of[i, j], pair_of[i, k], pair_of[j, k], triple_of[pi, pj, :].T
+
+
+def _compact(derivs: list[Interval]) -> list[Interval]:
+    """[value, J, H, T] with H (K, n, n, d) kept at its sorted pairs and T (K, n, n, n, d) at its sorted triples.
+
+    The true H and T are symmetric in their state indices, and every operation of ``mlp_interval`` keeps the
+    enclosures symmetric entry for entry (the same floats at (i, j) and (j, i): interval products are commutative
+    and the sums run over the same terms), so each is computed once, at its sorted index (3-D: 6 of 9 and 10 of 27
+    entries; 6-D: 21 of 36 and 56 of 216), bit for bit what the full tensors hold there.
+    """
+    n = derivs[1].lo.shape[1]
+    pi, pj, _ = _sorted_pairs(n)
+    i, j, k, _ = _sorted_triples(n)
+    H, T = derivs[2], derivs[3]
+    return [derivs[0], derivs[1], Interval(H.lo[:, pi, pj], H.hi[:, pi, pj]),
+            Interval(T.lo[:, i, j, k], T.hi[:, i, j, k])]
+
+
+def _expand(derivs: list[Interval], n: int) -> list[Interval]:
+    """The full H (K, n, n, d) and T (K, n, n, n, d) from ``_compact``'s, each entry copied to its permutations."""
+    _, _, pair_full = _sorted_pairs(n)
+    *_, triple_full = _sorted_triples(n)
+    H, T = derivs[2], derivs[3]
+    K, d = H.lo.shape[0], H.lo.shape[-1]
+    return [derivs[0], derivs[1],
+            Interval(H.lo[:, pair_full].reshape(K, n, n, d), H.hi[:, pair_full].reshape(K, n, n, d)),
+            Interval(T.lo[:, triple_full].reshape(K, n, n, n, d), T.hi[:, triple_full].reshape(K, n, n, n, d))]
+
+
+def _third_compact(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> Interval:
+    """``_third`` on compact H and T (``_compact``): the third derivatives (K, triples, d), not copied out."""
+    n = JY.lo.shape[1]
+    i, j, k, _ = _sorted_triples(n)
+    ij, ik, jk, _ = _compact_tables(n)
+    S1, S2, S3 = (a[:, None, :] for a in acts[1:4])
+    Ji, Jj, Jk = JY[:, i, :], JY[:, j, :], JY[:, k, :]
+    cube = mul(mul(Ji, Jj), Jk)
+    mixed = iadd(iadd(mul(HY[:, ij, :], Jk), mul(HY[:, ik, :], Jj)), mul(HY[:, jk, :], Ji))
+    return iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY))
+
+
 def _third(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> Interval:
     """The third derivatives (K, n, n, n, d) of sigma(Y) from sigma's first three derivatives and Y's (chain rule).
 
@@ -229,10 +289,17 @@ def _layer(W, b, derivs: list[Interval], order: int) -> list[Interval]:
     return [linear(derivs[0], W, b)] + [linear(D, W) for D in derivs[1:order + 1]]  # Y, JY (K,n,d), HY, TY, QY
 
 
-def _activate(act, pre: list[Interval], order: int) -> list[Interval]:
-    """sigma(Y) and its derivatives in x from the pre-activation's (chain rule up to order 4)."""
+def _activate(act, pre: list[Interval], order: int, compact: bool = False) -> list[Interval]:
+    """sigma(Y) and its derivatives in x from the pre-activation's (chain rule up to order 4; ``compact``: order 3
+    with H and T at their sorted indices, see ``_compact``)."""
     acts = act.interval(pre[0], order)
     out = [acts[0]]
+    if compact:
+        JY, HY, TY, S1 = pre[1], pre[2], pre[3], acts[1]
+        pi, pj, _ = _sorted_pairs(JY.lo.shape[1])
+        outer = mul(JY[:, pi, :], JY[:, pj, :])
+        return [acts[0], mul(S1[:, None, :], JY), iadd(mul(acts[2][:, None, :], outer), mul(S1[:, None, :], HY)),
+                _third_compact(acts, JY, HY, TY)]
     if order >= 1:
         JY, S1 = pre[1], acts[1]
         out.append(mul(S1[:, None, :], JY))
@@ -247,10 +314,31 @@ def _activate(act, pre: list[Interval], order: int) -> list[Interval]:
     return out
 
 
-def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: int) -> list[Interval]:
+def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: int,
+             compact: bool = False) -> list[Interval]:
     """Intersect each enclosure over the box with the mean-value form of the next derivative:
-    D^j(x) in D^j(x0) + D^(j+1)(box) . dx (the last order keeps its natural enclosure)."""
+    D^j(x) in D^j(x0) + D^(j+1)(box) . dx (the last order keeps its natural enclosure; ``compact``: see ``_compact``)."""
     out = list(box)
+    if compact:
+        n = box[1].lo.shape[1]
+        _, _, pair_full = _sorted_pairs(n)
+        *_, pair_k = _compact_tables(n)
+        H = box[2]
+        K, width = H.lo.shape[0], H.lo.shape[-1]
+        full_h = Interval(H.lo[:, pair_full].reshape(K, n, n, width), H.hi[:, pair_full].reshape(K, n, n, width))
+        for j in range(order):
+            if j < 2:  # the value from J, J from the full H: as below
+                nxt = box[1] if j == 0 else full_h
+                d = dx.lo.reshape(dx.lo.shape + (1,) * (nxt.lo.ndim - 2))
+                u = dx.hi.reshape(d.shape)
+                step = isum(mul(Interval(np.moveaxis(nxt.lo, 1 + j, 1), np.moveaxis(nxt.hi, 1 + j, 1)),
+                                Interval(d, u)), 1)
+            else:  # each sorted pair (a, b) of H from T[a, b, k] . dx_k, k on axis 1 as the full form sums it
+                T = box[3]
+                d = dx.lo[:, :, None, None]
+                step = isum(mul(Interval(T.lo[:, pair_k], T.hi[:, pair_k]), Interval(d, dx.hi[:, :, None, None])), 1)
+            out[j] = intersect(box[j], iadd(centre[j], step))
+        return out
     for j in range(order):
         nxt = box[j + 1]  # (K, n, [n, ...], d): the derivative axis to contract is 1 + j
         d = dx.lo.reshape(dx.lo.shape + (1,) * (nxt.lo.ndim - 2))
@@ -261,7 +349,8 @@ def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: i
 
 
 def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
-                 centre: list[Interval] | None = None, dx: Interval | None = None) -> list[Interval]:
+                 centre: list[Interval] | None = None, dx: Interval | None = None,
+                 compact: bool | None = None) -> list[Interval]:
     """Enclosures of the output (K,), and by order its gradient (K, n), Hessian (K, n, n) and third derivatives
     (K, n, n, n), layer by layer.
 
@@ -272,18 +361,27 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
     act = get_activation(activation)
     box = list(feats[:order + 1])
     mid = list(centre[:order + 1]) if centre is not None else None
+    # The second-order form's case, order 3: H and T at their sorted indices (see _compact); the same floats as
+    # the full tensors (``compact=False``), which a test compares entry for entry.
+    compact = order == 3 if compact is None else bool(compact and order == 3)
+    if compact:
+        n = box[1].lo.shape[1]
+        box = _compact(box)
+        mid = _compact(mid) if mid is not None else None
     for W, b in weights[:-1]:
         pre = _layer(W, b, box, order)
         if mid is not None:
             pre_mid = _layer(W, b, mid, order)
-            pre = _centred(pre, pre_mid, dx, order)
-            mid = _activate(act, pre_mid, order)
-        box = _activate(act, pre, order)
+            pre = _centred(pre, pre_mid, dx, order, compact)
+            mid = _activate(act, pre_mid, order, compact)
+        box = _activate(act, pre, order, compact)
         if mid is not None:
-            box = _centred(box, mid, dx, order)
+            box = _centred(box, mid, dx, order, compact)
     W, b = weights[-1]
     out = _layer(W, b, box, order)
     if mid is not None:
-        out = _centred(out, _layer(W, b, mid, order), dx, order)
+        out = _centred(out, _layer(W, b, mid, order), dx, order, compact)
+    if compact:
+        out = _expand(out, n)
     return [Interval(o.lo[..., 0], o.hi[..., 0]) for o in out]  # the single output's axis
 

@@ -286,3 +286,30 @@ def test_network_third_derivatives_are_symmetric_and_enclose_autograd(name):
             exact = torch.func.jacfwd(torch.func.hessian(net))(z).detach().numpy()
             assert exact.shape == (n, n, n)
             assert np.all(third.lo[b] <= exact + 1e-12) and np.all(exact <= third.hi[b] + 1e-12), (name, b)
+
+
+@pytest.mark.parametrize("name,activation,hidden", [
+    ("dubins_car", "tanh", (8, 8)),  # a periodic state: the features' own Hessian and third derivatives
+    ("examples.user_systems:triple_integrator", "softplus", (6, 5, 4)),
+    ("planar_quadrotor", "silu", (8, 8)),
+    ("double_integrator", "tanh", (16,)),
+])
+def test_the_compact_symmetric_tensors_are_the_full_ones_bit_for_bit(name, activation, hidden):
+    """Order 3 keeps H and T at their sorted indices through every layer (ops.network._compact): the enclosures,
+    with and without the mean-value forms, are the full tensors' floats exactly, on small and wide boxes."""
+    from pcbf_verify.ops.network import features_interval, mlp_interval
+
+    barrier = _barrier(name, activation, hidden, 1.5, 3)
+    form, system, rng = barrier.network_form(), barrier.system, np.random.default_rng(3)
+    for log_width in (-2.5, -1.0, 0.0):
+        lo, hi = _boxes(system, rng, 40, log_width)
+        mid = (lo + hi) / 2
+        feats = features_interval(lo, hi, form.center, form.scale, form.periodic, 3)
+        centre = features_interval(mid, mid, form.center, form.scale, form.periodic, 3)
+        dx = Interval(lo - mid, hi - mid)
+        for args in ((), (centre, dx)):
+            got = mlp_interval(feats, form.weights, form.activation, 3, *args, compact=True)
+            want = mlp_interval(feats, form.weights, form.activation, 3, *args, compact=False)
+            for a, b in zip(got, want):
+                assert a.lo.shape == b.lo.shape
+                assert np.array_equal(a.lo, b.lo) and np.array_equal(a.hi, b.hi), (name, log_width, len(args))
