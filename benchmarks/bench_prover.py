@@ -136,8 +136,9 @@ def _markdown(info: dict, data: dict) -> str:
              "Every number below comes from `benchmarks/bench_prover.py` runs on this machine (2 cores shared with other",
              "sessions: the load average at start is part of the machine line; timings are wall-clock under that load).", ""]
     if data.get("models"):
-        lines += [f"## Committed models (run with the last section, {info['cpu']}, load {info['load_average_1min_at_start']} "
-                  "at start)", "", "| model | bounds | split | status | boxes | seconds | max depth |",
+        where = data.get("models_machine") or info  # files before models_machine: the last run's machine
+        lines += [f"## Committed models ({where['cpu']}, load {where['load_average_1min_at_start']} at start)", "",
+                  "| model | bounds | split | status | boxes | seconds | max depth |",
                   "|---|---|---|---|---|---|---|"]
         lines += [f"| {r['model']} | {r['bounds']} | {r['split']} | {r['status']} | {r['boxes']} | {r['seconds']} | "
                   f"{r['max_depth']} |" for r in data["models"]]
@@ -189,7 +190,7 @@ def main() -> None:
     if rows:
         data.setdefault("runs", []).append({"machine": info, "budget_seconds": args.seconds, "rows": rows})
     if args.models:
-        data["models"] = []
+        data["models"], data["models_machine"] = [], info
         for path in MODELS:
             for kind in KINDS:
                 data["models"].append(run_model(path, kind, max(args.seconds, 120.0)))
