@@ -30,7 +30,7 @@ import torch
 from benchmarks.machine import machine, machine_line
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.train_cmd import SEED_MAX
-from pcbf_verify.checkpoint import atomic_write_bytes
+from pcbf_verify.checkpoint import atomic_write_text
 from pcbf_verify.errors import InputError
 
 SYSTEMS = ["double_integrator", "inverted_pendulum", "pendulum_lqr", "dubins_car"]
@@ -224,7 +224,7 @@ def _write(out: Path, info: dict, rows: list[dict], rounds: int, name: str = "se
         data["note"] = note
     for path, text in ((out / f"{name}.json", json.dumps(data, indent=2)),
                        (out / f"{name}.md", table(info, rows, summary, rounds, note))):
-        atomic_write_bytes(path, lambda handle, text=text: handle.write(text.encode()))
+        atomic_write_text(path, text)
 
 
 if __name__ == "__main__":

@@ -24,7 +24,7 @@ from certify.run import CertifyOptions, certify_barrier
 from learner.sos import SOSConfig
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.sos_loop import run_sos
-from pcbf_verify.checkpoint import atomic_write_bytes, load_model
+from pcbf_verify.checkpoint import atomic_write_text, load_model
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems import get_system
 
@@ -108,7 +108,7 @@ def refresh_pcbf(out: Path) -> None:
     tail = old[old.index("\n## "):] if "\n## " in old else ""
     text = markdown(rows, data["machine"], data["command"]).rstrip("\n") + "\n" + tail
     for path, body in ((saved, json.dumps(data, indent=1)), (out / "sos.md", text)):
-        atomic_write_bytes(path, lambda handle, body=body: handle.write(body.encode()))
+        atomic_write_text(path, body)
 
 
 def _degree(text: str) -> int:

@@ -20,7 +20,7 @@ from certify.bib import BIB_NAME, bib_text, tex_bibliography
 from certify.certificate import SCHEMA_TAG, CertificateError, certificate_dict, dumps_certificate, validate_certificate
 from certify.junit import junit_xml
 from certify.render import FIGURE_DIR, cited_keys
-from pcbf_verify.checkpoint import atomic_write_bytes, nearest_writable_folder
+from pcbf_verify.checkpoint import atomic_write_text, nearest_writable_folder
 from pcbf_verify.errors import InputError
 
 REPORT_FILES = ("certificate.json", "appendix.md", "appendix.tex", "appendix_standalone.tex", BIB_NAME, "junit.xml",
@@ -148,7 +148,7 @@ def _write_appendix(folder: Path, cert: dict, stems: list[str]) -> tuple[Path, P
     md, tex = render_appendix(cert, stems)
     paths = (folder / "appendix.md", folder / "appendix.tex", folder / "appendix_standalone.tex", folder / BIB_NAME)
     for path, content in zip(paths, (md, tex, standalone_tex(cited_keys(tex)), bib_text())):
-        atomic_write_bytes(path, lambda handle, content=content: handle.write(content.encode("utf-8")))
+        atomic_write_text(path, content)
     return paths[0], paths[1]
 
 

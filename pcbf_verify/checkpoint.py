@@ -118,6 +118,11 @@ def atomic_write_bytes(path: Path, writer) -> None:
         raise
 
 
+def atomic_write_text(path: Path, text: str) -> None:
+    """``atomic_write_bytes`` of ``text`` in UTF-8."""
+    atomic_write_bytes(path, lambda handle: handle.write(text.encode("utf-8")))
+
+
 def polynomial_payload(barrier: PolynomialBarrier, training: dict, history: dict, extra: dict | None = None) -> dict:
     system = barrier.system
     fmap = barrier.fmap

@@ -198,6 +198,24 @@ def _compact_tables(n: int) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndar
     return pair_of[i, j], pair_of[i, k], pair_of[j, k], triple_of[pi, pj, :].T
 
 
+def _pairs_of(H: Interval) -> Interval:
+    """H (K, n, n, d) at its sorted pairs (K, pairs, d)."""
+    pi, pj, _ = _sorted_pairs(H.lo.shape[1])
+    return Interval(H.lo[:, pi, pj], H.hi[:, pi, pj])
+
+
+def _triples_of(T: Interval) -> Interval:
+    """T (K, n, n, n, d) at its sorted triples (K, triples, d)."""
+    i, j, k, _ = _sorted_triples(T.lo.shape[1])
+    return Interval(T.lo[:, i, j, k], T.hi[:, i, j, k])
+
+
+def _gather(X: Interval, index: np.ndarray, shape: tuple) -> Interval:
+    """X (K, m, d) gathered along axis 1 by ``index`` and reshaped to (K, *shape, d): a compact tensor copied out."""
+    K, d = X.lo.shape[0], X.lo.shape[-1]
+    return Interval(X.lo[:, index].reshape(K, *shape, d), X.hi[:, index].reshape(K, *shape, d))
+
+
 def _compact(derivs: list[Interval]) -> list[Interval]:
     """[value, J, H, T] with H (K, n, n, d) kept at its sorted pairs and T (K, n, n, n, d) at its sorted triples.
 
@@ -206,23 +224,13 @@ def _compact(derivs: list[Interval]) -> list[Interval]:
     and the sums run over the same terms), so each is computed once, at its sorted index (3-D: 6 of 9 and 10 of 27
     entries; 6-D: 21 of 36 and 56 of 216), bit for bit what the full tensors hold there.
     """
-    n = derivs[1].lo.shape[1]
-    pi, pj, _ = _sorted_pairs(n)
-    i, j, k, _ = _sorted_triples(n)
-    H, T = derivs[2], derivs[3]
-    return [derivs[0], derivs[1], Interval(H.lo[:, pi, pj], H.hi[:, pi, pj]),
-            Interval(T.lo[:, i, j, k], T.hi[:, i, j, k])]
+    return [derivs[0], derivs[1], _pairs_of(derivs[2]), _triples_of(derivs[3])]
 
 
 def _expand(derivs: list[Interval], n: int) -> list[Interval]:
     """The full H (K, n, n, d) and T (K, n, n, n, d) from ``_compact``'s, each entry copied to its permutations."""
-    _, _, pair_full = _sorted_pairs(n)
-    *_, triple_full = _sorted_triples(n)
-    H, T = derivs[2], derivs[3]
-    K, d = H.lo.shape[0], H.lo.shape[-1]
-    return [derivs[0], derivs[1],
-            Interval(H.lo[:, pair_full].reshape(K, n, n, d), H.hi[:, pair_full].reshape(K, n, n, d)),
-            Interval(T.lo[:, triple_full].reshape(K, n, n, n, d), T.hi[:, triple_full].reshape(K, n, n, n, d))]
+    return [derivs[0], derivs[1], _gather(derivs[2], _sorted_pairs(n)[2], (n, n)),
+            _gather(derivs[3], _sorted_triples(n)[3], (n, n, n))]
 
 
 def _third_compact(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> Interval:
@@ -244,14 +252,9 @@ def _third(acts: list[Interval], JY: Interval, HY: Interval, TY: Interval) -> In
     of the n^3: 10 of 27 in 3-D, 56 of 216 in 6-D), and copied to its permutations: an enclosure of the value at
     (i, j, k) is one of the value at every permutation.
     """
-    K, n, d = JY.lo.shape[0], JY.lo.shape[1], JY.lo.shape[-1]
-    i, j, k, full = _sorted_triples(n)
-    S1, S2, S3 = (a[:, None, :] for a in acts[1:4])
-    Ji, Jj, Jk = JY[:, i, :], JY[:, j, :], JY[:, k, :]
-    cube = mul(mul(Ji, Jj), Jk)
-    mixed = iadd(iadd(mul(HY[:, i, j, :], Jk), mul(HY[:, i, k, :], Jj)), mul(HY[:, j, k, :], Ji))
-    third = iadd(iadd(mul(S3, cube), mul(S2, mixed)), mul(S1, TY[:, i, j, k, :]))
-    return Interval(third.lo[:, full, :].reshape(K, n, n, n, d), third.hi[:, full, :].reshape(K, n, n, n, d))
+    n = JY.lo.shape[1]
+    third = _third_compact(acts, JY, _pairs_of(HY), _triples_of(TY))
+    return _gather(third, _sorted_triples(n)[3], (n, n, n))
 
 
 def _put(X: Interval, positions: tuple, total: int) -> Interval:
@@ -314,6 +317,13 @@ def _activate(act, pre: list[Interval], order: int, compact: bool = False) -> li
     return out
 
 
+def _step(nxt: Interval, axis: int, dx: Interval) -> Interval:
+    """The mean-value term D^(j+1)(box) . dx: ``nxt`` contracted with dx over its derivative axis ``axis``."""
+    d = dx.lo.reshape(dx.lo.shape + (1,) * (nxt.lo.ndim - 2))
+    u = dx.hi.reshape(d.shape)
+    return isum(mul(Interval(np.moveaxis(nxt.lo, axis, 1), np.moveaxis(nxt.hi, axis, 1)), Interval(d, u)), 1)
+
+
 def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: int,
              compact: bool = False) -> list[Interval]:
     """Intersect each enclosure over the box with the mean-value form of the next derivative:
@@ -321,30 +331,15 @@ def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: i
     out = list(box)
     if compact:
         n = box[1].lo.shape[1]
-        _, _, pair_full = _sorted_pairs(n)
         *_, pair_k = _compact_tables(n)
-        H = box[2]
-        K, width = H.lo.shape[0], H.lo.shape[-1]
-        full_h = Interval(H.lo[:, pair_full].reshape(K, n, n, width), H.hi[:, pair_full].reshape(K, n, n, width))
-        for j in range(order):
-            if j < 2:  # the value from J, J from the full H: as below
-                nxt = box[1] if j == 0 else full_h
-                d = dx.lo.reshape(dx.lo.shape + (1,) * (nxt.lo.ndim - 2))
-                u = dx.hi.reshape(d.shape)
-                step = isum(mul(Interval(np.moveaxis(nxt.lo, 1 + j, 1), np.moveaxis(nxt.hi, 1 + j, 1)),
-                                Interval(d, u)), 1)
-            else:  # each sorted pair (a, b) of H from T[a, b, k] . dx_k, k on axis 1 as the full form sums it
-                T = box[3]
-                d = dx.lo[:, :, None, None]
-                step = isum(mul(Interval(T.lo[:, pair_k], T.hi[:, pair_k]), Interval(d, dx.hi[:, :, None, None])), 1)
-            out[j] = intersect(box[j], iadd(centre[j], step))
-        return out
+        # the value from J and J from the full H as below; each sorted pair (a, b) of H from T[a, b, k] . dx_k,
+        # with k on axis 1 as the full form sums it
+        steps = [_step(box[1], 1, dx), _step(_gather(box[2], _sorted_pairs(n)[2], (n, n)), 2, dx),
+                 _step(_gather(box[3], pair_k, pair_k.shape), 1, dx)]
+    else:
+        steps = [_step(box[j + 1], 1 + j, dx) for j in range(order)]  # (K, n, [n, ...], d): contract axis 1 + j
     for j in range(order):
-        nxt = box[j + 1]  # (K, n, [n, ...], d): the derivative axis to contract is 1 + j
-        d = dx.lo.reshape(dx.lo.shape + (1,) * (nxt.lo.ndim - 2))
-        u = dx.hi.reshape(d.shape)
-        step = isum(mul(Interval(np.moveaxis(nxt.lo, 1 + j, 1), np.moveaxis(nxt.hi, 1 + j, 1)), Interval(d, u)), 1)
-        out[j] = intersect(box[j], iadd(centre[j], step))
+        out[j] = intersect(box[j], iadd(centre[j], steps[j]))
     return out
 
 
