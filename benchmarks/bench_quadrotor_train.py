@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from benchmarks.machine import machine, machine_line, write_results
+from certify.required import prove_required
 from learner.rate import safe_samples
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.train_cmd import SEED_MAX
@@ -30,7 +31,8 @@ ROOT = Path(__file__).resolve().parent.parent
 
 
 def quality(barrier, samples: int = 200_000, starts: int = 2000, seed: int = 1) -> dict:
-    """C's share of S, the violating share of C and min c, the start region's share in C, h_theta at the goal."""
+    """C's share of S, the violating share of C and min c, the start region's share in C, h_theta at the goal, and
+    whether interval bounds prove the system's required states (start region and goal cube) inside C."""
     system = barrier.system
     rng = np.random.default_rng(seed)
     x = safe_samples(system, samples, seed)  # uniform on S (S is under 1 % of X: uniform samples of X hold few of C)
@@ -47,6 +49,7 @@ def quality(barrier, samples: int = 200_000, starts: int = 2000, seed: int = 1) 
             "min_c": float(ev["c"][in_c].min()) if in_c.any() else None,
             "start_region_in_C": float(np.mean(barrier.evaluate(hover)["h_theta"] >= 0)),
             "h_theta_at_goal": float(barrier.evaluate(goal)["h_theta"][0]),
+            "required_states": prove_required(barrier).status if system.required else "none",
             "gamma": float(barrier.alpha.gamma)}
 
 
@@ -72,15 +75,15 @@ def _markdown(info: dict, rows: list) -> str:
              "Shares on 200 000 uniform samples of S and 2000 hovering starts of the flight's start region; peak RSS is the",
              "largest child's so far (a later row shows — when it did not exceed an earlier one).",
              "", "| command | γ | seconds | peak RSS | C / S | violating share of C | min c | start region in C | "
-             "h_θ at the goal |", "|---|---|---|---|---|---|---|---|---|"]
+             "h_θ at the goal | required states in C (proof) |", "|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         if "error" in r:
-            lines.append(f"| `{r['command']}` | — | {r['seconds']} | — | failed: {r['error']} | | | | |")
+            lines.append(f"| `{r['command']}` | — | {r['seconds']} | — | failed: {r['error']} | | | | | |")
             continue
         rss = "—" if r["peak_rss_mb"] is None else f"{r['peak_rss_mb']} MB"
         lines.append(f"| `{r['command']}` | {r['gamma']:g} | {r['seconds']} | {rss} | {100 * r['C_share_of_S']:.1f} % | "
                      f"{100 * r['violating_share_of_C']:.2f} % | {r['min_c']:.3f} | {100 * r['start_region_in_C']:.0f} % | "
-                     f"{r['h_theta_at_goal']:+.3f} |")
+                     f"{r['h_theta_at_goal']:+.3f} | {r.get('required_states', '—')} |")
     return "\n".join(lines) + "\n"
 
 

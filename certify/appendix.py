@@ -14,6 +14,7 @@ from certify.appendix_repro import references_block, reproducibility_block, supp
 from certify.appendix_sim import closed_loop_block, counterexample_table, events_block, loop_block, robust_block
 from certify.bib import cite_keys
 from certify.render import GEQ, H_THETA, LEQ, B, C, Doc, M, N, Seg, T, mt, prose
+from certify.required import vacuous_reason
 
 BETA = M(r"$\beta$", r"$\beta$")
 CHECK_LABELS = {"grid": "dense grid", "nlp": "NLP search (IPOPT)", "proof": "interval proof", "edge": "edge rule",
@@ -157,13 +158,12 @@ def _verdict_block(doc: Doc, cert: dict) -> None:
     elif verdict == "refuted":
         _refuted_paragraph(doc, cert)
     elif verdict == "vacuous":
-        emptiness = cert.get("emptiness") or {}
         allowed = cert.get("exit_code") == 0
         doc.para(B(f"Verdict: vacuous (level: {level or 'none'})."),
-                 T(" The claim below holds, but C is empty, not shown non-empty, or smaller than the minimum volume: "
-                   "it protects nothing, and pcbf-certify exits 5 on it"),
+                 T(" The claim below holds, but C is empty, not shown non-empty, smaller than the minimum volume, or "
+                   "not shown to contain the system's required states: it protects nothing, and pcbf-certify exits 5 on it"),
                  T(" (here 0, because --allow-vacuous was given)." if allowed else "."),
-                 T(" Evidence: "), *prose(emptiness.get("summary", "none recorded")), T("."))
+                 T(" Evidence: "), *prose(vacuous_reason(cert)), T("."))
     else:
         confirmed, flagged = _confirmed_and_flagged(cert)
         segs = [B("Verdict: inconclusive."), T(" Counterexamples confirmed: "), N(confirmed), T(".")]

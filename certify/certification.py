@@ -184,8 +184,17 @@ class Certification:
                 **({"robust": self.robust} if self.robust is not None else {}),
                 **({"closed_loop": self.closed_loop} if self.closed_loop is not None else {}),
                 **({"emptiness": self._emptiness()} if self.check("emptiness") is not None else {}),
+                **({"required": self._required()} if self.check("required") is not None else {}),
             }
         )
+
+    def _required(self) -> dict:
+        """Whether C contains the system's required states (certify.required), behind a vacuous verdict too."""
+        check = self.check("required")
+        f = check.figures
+        return {"status": check.status, "summary": check.summary,
+                **{k: f.get(k) for k in ("required_boxes", "boxes", "boxes_evaluated", "undecided_boxes",
+                                         "outside_point")}}
 
     def _emptiness(self) -> dict:
         """The emptiness evidence (certify.emptiness): points of C found, max h_theta, upper bound, volume."""

@@ -35,7 +35,8 @@ def case_status(check: dict, cert: dict) -> str:
     reported as skipped, with the reason.
     """
     status = check.get("status")
-    if check.get("name") == "emptiness" and cert.get("verdict") == "vacuous":
+    if cert.get("verdict") == "vacuous" and (check.get("name") == "emptiness" or (
+            check.get("name") == "required" and status != "passed")):
         return "allowed" if cert.get("exit_code") == 0 else "failed"
     return status
 

@@ -35,8 +35,10 @@ from certify.export import Barrier
 from certify.falsify import distinct, falsify
 from certify.grid import grid_check, recheck
 from certify.prove import prove
+from certify.required import REQUIRED_SECONDS, prove_required
 from certify.results import CheckResult, Counterexample
 from certify.robust import robust_proof, robust_section
+from certify.search import Budget
 from certify.statistical import statistical_check, statistical_level_ok
 from pcbf_verify.errors import InputError
 
@@ -106,6 +108,7 @@ class Checks:
     statistical: Callable[..., CheckResult] = statistical_check
     emptiness: Callable[..., CheckResult] = emptiness_check
     containment: Callable[..., CheckResult] = prove_inside_safe_set
+    required: Callable[..., CheckResult] = prove_required
 
 
 def _recheck_all(barrier: Barrier, checks: list[CheckResult], margin: float) -> list[Counterexample]:
@@ -161,8 +164,13 @@ def certify_barrier(
     if not counterexamples:  # a counterexample is a point of C: refuted wins, and C's size does not matter then
         emptiness = _run("emptiness", lambda: _emptiness(run, barrier, checks, options), progress)
         checks.append(emptiness)
+    required = None
+    if not counterexamples and barrier.system.required:  # the states C must contain (certify.required)
+        budget = Budget(int(options.proof_max_boxes), min(float(options.proof_max_seconds), REQUIRED_SECONDS))
+        required = _run("required", lambda: run.required(barrier, budget), progress)
+        checks.append(required)
     verdict, level, exit_code = decide_verdict(counterexamples, proof_passed, _statistical_level(checks, options),
-                                               emptiness, options)
+                                               emptiness, options, required)
     robust = None
     if options.disturbance is not None:
         # After the verdict on purpose: the robust claim speaks of a larger set and must not move the nominal verdict.
@@ -235,14 +243,15 @@ def _emptiness(run: Checks, barrier: Barrier, checks: list[CheckResult], options
 
 
 def decide_verdict(counterexamples: list, proof_passed: bool, statistical: bool, emptiness: CheckResult | None,
-                   options: CertifyOptions) -> tuple[str, str | None, int]:
+                   options: CertifyOptions, required: CheckResult | None = None) -> tuple[str, str | None, int]:
     """Return (verdict, level, exit code) from what the checks showed.
 
     refuted (1) wins; a claim shown at level sound or statistical is certified (0) only when the
     emptiness check passed (C shown non-empty, its volume estimate >= min_volume), else vacuous
     (5, or 0 with allow_vacuous); C proved empty makes the claim hold vacuously at level sound even
     when the proof of the condition did not finish; an emptiness check that raised can only make
-    the verdict inconclusive (3), as every check that raises.
+    the verdict inconclusive (3), as every check that raises.  ``required`` (certify.required, only for a system
+    with required states) must pass as well: a C not shown to contain them protects the wrong states (vacuous).
     """
     if counterexamples:
         return "refuted", None, 1
@@ -255,6 +264,8 @@ def decide_verdict(counterexamples: list, proof_passed: bool, statistical: bool,
     if level is None:
         # h_theta < 0 on all of X, rigorously: no state satisfies h_theta >= 0 (and none on the edge of X).
         return ("vacuous", "sound", vacuous_code) if proved_empty else ("inconclusive", None, 3)
-    if status == "passed":
+    if required is not None and required.status == "error":
+        return "inconclusive", None, 3
+    if status == "passed" and (required is None or required.status == "passed"):
         return "certified", level, 0
     return "vacuous", level, vacuous_code

@@ -78,6 +78,13 @@ class TrainConfig:
     # Measured (docs/training.md, eleventh session): pendulum_lqr seed 2's second candidate 58.1 % of S (55.3 % without),
     # the loop's certificate 91.50 % of the kernel (91.08 %).
     dip_homotopy: float = 2.0
+    # The system's required states (ControlAffineSystem.required): this many samples of them, held inside C by
+    # the hinge max(0, delta - (1 - required_share) h), i.e. h_theta >= required_share * h there, times
+    # required_weight, added to L_feas: a constraint like the condition, never traded for volume (docs/training.md,
+    # "Required states").  Systems without required states train exactly as before.
+    required_samples: int = 512
+    required_share: float = 0.1
+    required_weight: float = 1.0
     seed: int = 0
     log_every: int = 10
 
@@ -115,6 +122,9 @@ class TrainConfig:
             raise ValueError("0 < shrink_factor <= 1 and shrink_volume_boost >= 1 are required")
         if not (self.input_homotopy >= 1 and self.dip_homotopy >= 1 and 0 < self.homotopy_fraction <= 1):
             raise ValueError("input_homotopy and dip_homotopy must be >= 1 and 0 < homotopy_fraction <= 1")
+        if not (self.required_samples >= 1 and _finite(self.required_share) and 0 <= self.required_share < 1
+                and _finite(self.required_weight) and self.required_weight >= 0):
+            raise ValueError("required_samples >= 1, 0 <= required_share < 1 and a finite required_weight >= 0 are required")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
         # Weights and the band of Omega_beta: a negative weight turns the loss it scales around, NaN or inf poisons

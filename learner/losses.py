@@ -63,3 +63,13 @@ def feasibility_terms(
         push = exit_weight * torch.relu(reach - barrier.network(x[idx]).abs())
         hinge = hinge.index_add(0, idx, push)
     return hinge, counted, c
+
+
+def required_loss(barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor, share: float) -> torch.Tensor:
+    """Mean of max(0, delta - (1 - share) h) over samples of the system's required states.
+
+    Zero exactly where h_theta >= share * h, so the required states sit inside C with a margin that scales with
+    h (dimensionless, and never asking for more than S gives: h_theta <= h always); charged in delta's units,
+    as L_vol is, so the weight compares the two.
+    """
+    return torch.relu(barrier.delta(x) - (1.0 - share) * h).mean()

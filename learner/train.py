@@ -15,11 +15,12 @@ import numpy as np
 import torch
 
 from learner.config import FEASIBILITY_PER, METHODS, SAMPLINGS, VOLUME_DOMAINS, VOLUME_UNITS, History, TrainConfig
-from learner.losses import feasibility_terms, volume_loss
+from learner.losses import feasibility_terms, required_loss, volume_loss
 from learner.pareto import REGION_CODES, pareto_direction
 from learner.rate import default_gamma
 from learner.sampling import SafeSetPool, boundary_points
 from pcbf_verify.barrier import Alpha, NeuralBarrier
+from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem
 
 # The configuration and the history live in learner.config; they are offered here too, where callers look for them.
@@ -93,6 +94,7 @@ class Trainer:
         self.rng, self.generator = seed_everything(config.seed)
         self.barrier = barrier if barrier is not None else make_barrier(system, config)
         self.pool = SafeSetPool(system, config.pool_size, self.rng)
+        self.required_x, self.required_h = self._required_samples()
         self._start_network(self.barrier)
         self.history = History()
         self.hard_x = torch.zeros((0, system.n), dtype=torch.float64)
@@ -101,6 +103,36 @@ class Trainer:
             self.add_hard_points(hard_set)
             self._block = None  # training's own steps are not a fine-tune
         self.start = time.perf_counter()
+
+    def _required_samples(self) -> tuple[torch.Tensor | None, torch.Tensor | None]:
+        """Samples of the system's required states and h there (None without any), drawn from their own generator.
+
+        Their own generator (seeded from the seed), so that a system without required states trains step for
+        step as before.  A required state outside the open safe set cannot lie in C: InputError.
+        """
+        if not self.system.required:
+            return None, None
+        points = self.system.sample_required(np.random.default_rng([self.config.seed, 17]), self.config.required_samples)
+        h = self.system.h_values(points)
+        if not np.all(h > 0):
+            worst = points[int(np.argmin(h))]
+            raise InputError(f"{self.system.name}: a required state lies outside the safe set (h = {float(np.min(h)):.3g} "
+                             f"at {np.round(worst, 4).tolist()}), so no C inside S can contain it")
+        return torch.as_tensor(points), torch.as_tensor(h)
+
+    def required_term(self) -> torch.Tensor | None:
+        """required_weight x the required states' hinge (learner.losses.required_loss), or None without any."""
+        if self.required_x is None or self.config.required_weight == 0:
+            return None
+        return self.config.required_weight * required_loss(self.barrier, self.required_x, self.required_h,
+                                                            self.config.required_share)
+
+    def required_fraction(self) -> float | None:
+        """The share of the required samples inside C (None without required states)."""
+        if self.required_x is None:
+            return None
+        with torch.no_grad():
+            return float((self.required_h - self.barrier.delta(self.required_x) >= 0).double().mean())
 
     def _start_network(self, barrier: NeuralBarrier) -> None:
         """Train ``barrier`` from step 0: its optimizer, Omega_beta's band and the step counter start afresh."""
@@ -203,6 +235,10 @@ class Trainer:
     def step(self, phase: str) -> dict:
         cfg = self.config
         loss_vol, loss_feas, stats = self.losses(phase)
+        required = self.required_term()
+        if required is not None:
+            # A constraint, as the condition is: the required states join the feasibility side of every phase.
+            loss_feas = loss_feas + required
         self.optimizer.zero_grad()
         lam = float("nan")
         if phase == "linear":

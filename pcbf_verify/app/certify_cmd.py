@@ -1,7 +1,8 @@
 """``pcbf-certify MODEL``: load a model file, certify it, write the report and exit with the verdict's code.
 
 Exit codes follow linters: 0 certified, 1 refuted, 2 usage or input error, 3 inconclusive,
-5 vacuous (the claim holds but C is empty or below --min-volume; 0 with --allow-vacuous).
+5 vacuous (the claim holds but C is empty, below --min-volume or misses the system's required states; 0 with
+--allow-vacuous).
 Every error a user can act on is one line on stderr (``pcbf-certify: error: ...``), no
 traceback, and no report folder is left behind.
 """
@@ -25,6 +26,7 @@ from certify.cluster import open_session
 from certify.distributed import cluster_checks
 from certify.loop_record import loop_summary, training_events
 from certify.report import check_out_dir, report_certificate, write_report
+from certify.required import vacuous_reason
 from certify.run import Certification, CertifyOptions
 from certify.statistical import MIN_SAMPLES, pac_epsilon, samples_for
 from pcbf_verify.app.cluster_args import add_cluster_arguments, cluster_spec
@@ -52,8 +54,8 @@ exit codes:
   3  inconclusive: nothing refuted, nothing proved within the budget
   4  internal error (a bug in pcbf-verify, printed with its traceback; not a verdict)
   5  vacuous: the claim holds (level sound or statistical) but C = {h_theta >= 0} is empty, not shown
-     non-empty (no re-checked point with h_theta >= 0 was found), or its estimated volume is below
-     --min-volume; nothing is protected. --allow-vacuous turns it into 0 (the verdict still says vacuous)
+     non-empty (no re-checked point with h_theta >= 0 was found), its estimated volume is below
+     --min-volume, or it is not shown to contain the system's required states; nothing is protected. --allow-vacuous turns it into 0 (the verdict still says vacuous)
   130 interrupted
 
 The exit code follows the nominal claim only: the robust claim of --disturbance has its own status
@@ -222,10 +224,9 @@ def summary_line(cert: dict, seconds: float) -> str:
     """Return the one-line summary: verdict, level, counterexamples, coverage and leak where known, wall time."""
     head = cert["verdict"] + (f" (level {cert['level']})" if cert.get("level") else "")
     parts = [f"pcbf-certify: {head}"]
-    emptiness = cert.get("emptiness") or {}
     if cert["verdict"] == "vacuous":
         allowed = " (exit 0: --allow-vacuous)" if cert.get("exit_code") == 0 else ""
-        parts.append(f"the claim holds but protects nothing{allowed}: {emptiness.get('summary', 'C is empty')}")
+        parts.append(f"the claim holds but protects nothing{allowed}: {vacuous_reason(cert)}")
     cex = cert.get("counterexamples") or []
     if cex:
         parts.append(f"{len(cex)} counterexample(s), worst c = {min(c['c'] for c in cex):.3g}")

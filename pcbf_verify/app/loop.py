@@ -26,6 +26,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from certify.required import prove_required
 from certify.run import Checks
 from learner.train import TrainConfig, Trainer
 from pcbf_verify.app.progress import make_progress
@@ -400,6 +401,9 @@ def _checked_round(run: _LoopRun, barrier, loop: LoopConfig, seed: int, index: i
     proved = proof is not None and proof.status == "passed" and edge is not None and edge.status == "passed"
     # A proof over an empty C is vacuous: the loop does not count it as a certified barrier.
     certified = proved and grid.figures.get("points_in_C", 0) > 0
+    if certified and barrier.system.required:
+        # pcbf-certify would call a C that is not shown to hold the required states vacuous (certify.required).
+        certified = prove_required(barrier).status == "passed"
     record = RoundRecord(
         round=index,
         seconds=0.0,

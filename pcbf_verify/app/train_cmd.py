@@ -358,10 +358,12 @@ def run(argv=None) -> int:
     except OSError as exc:
         raise InputError(f"cannot write the model file {output}: {exc.strerror or exc}") from None
     frac = history["volume_fraction"][-1] if history["volume_fraction"] else float("nan")
+    required = trainer.required_fraction()
+    held = "" if required is None else f", {100 * required:.1f}% of the required states' samples inside C"
     print(
         f"pcbf-train: {system.name} {config.method}/{config.sampling} seed {config.seed}: "
         f"{config.iterations} iterations in {seconds:.1f} s, L_vol {history['loss_vol'][-1]:.4g}, "
-        f"L_feas {history['loss_feas'][-1]:.4g}, C holds {100 * frac:.1f}% of S's samples -> {output}",
+        f"L_feas {history['loss_feas'][-1]:.4g}, C holds {100 * frac:.1f}% of S's samples{held} -> {output}",
         flush=True,
     )
     return 0

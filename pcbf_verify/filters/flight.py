@@ -20,18 +20,16 @@ from pcbf_verify.filters.cbf_qp import CBFQP
 from pcbf_verify.filters.simulate import sample_in_set, simulate
 from pcbf_verify.filters.study import run_row
 from pcbf_verify.jsonsafe import json_safe
-from pcbf_verify.systems.quadrotor import GRAVITY, INERTIA, OBSTACLE
-
-GOAL_RADIUS = 0.1  # m: a run ends at the goal when its final position is this close
+from pcbf_verify.systems.quadrotor import FLIGHT_GOAL, FLIGHT_START, GOAL_RADIUS, GRAVITY, INERTIA, OBSTACLE
 
 
 @dataclass(frozen=True)
 class Flight:
     """The flight's setting: where the starts are drawn, the goal, the horizon and the controller's gains."""
 
-    start_lo: tuple = (-2.3, -0.1, 1.3)  # x, y, z of the start region (velocities, angles and rates 0)
-    start_hi: tuple = (-1.9, 0.1, 1.7)
-    goal: tuple = (0.5, 0.0, 1.5)  # beyond the obstacle: the straight line from any start crosses it
+    start_lo: tuple = FLIGHT_START[0]  # x, y, z of the start region (velocities, angles and rates 0)
+    start_hi: tuple = FLIGHT_START[1]
+    goal: tuple = FLIGHT_GOAL  # beyond the obstacle: the straight line from any start crosses it
     t_final: float = 8.0
     dt: float = 0.02
     position_gain: float = 1.0  # rad/s: natural frequency of the position loop

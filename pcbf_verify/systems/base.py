@@ -64,6 +64,9 @@ class ControlAffineSystem:
     reference: str = ""
     notes: str = ""
     safe_box: tuple | None = None  # (lo, hi) of a box that contains {h >= 0}, for rejection sampling
+    # States C must contain: boxes (lo, hi) of X, lo <= hi (a bound may be equal: a box of lower dimension, a point).
+    # Training keeps them inside C and pcbf-certify proves they are, or the verdict is vacuous (docs/systems.md).
+    required: tuple = ()
 
     def __post_init__(self):
         if not isinstance(self.name, str) or not self.name.strip() or not self.name.isprintable():
@@ -119,6 +122,7 @@ class ControlAffineSystem:
                                                             and (lo < hi).all()):
                 raise ValueError(f"safe_box must be (lo, hi) with {n} finite numbers each and lo < hi, "
                                  f"got {self.safe_box!r}")
+        object.__setattr__(self, "required", self._checked_required(n))
         for what in ("true_safe", "kernel"):
             if getattr(self, what) is not None and not callable(getattr(self, what)):
                 raise ValueError(f"{what} must be a function of points (N, n) -> bool (N,), got "
@@ -126,6 +130,46 @@ class ControlAffineSystem:
         if self.kernel_area is not None and (isinstance(self.kernel_area, bool) or not isinstance(
                 self.kernel_area, (int, float, np.number)) or not (np.isfinite(self.kernel_area) and self.kernel_area > 0)):
             raise ValueError(f"kernel_area must be a finite number > 0, got {self.kernel_area!r}")
+
+    def _checked_required(self, n: int) -> tuple:
+        """``required`` as a tuple of (lo, hi) float tuples, each a box of X with lo <= hi, or ValueError."""
+        what = f"required must be a sequence of boxes (lo, hi) with {n} numbers each and lo <= hi inside X"
+        try:
+            boxes = [tuple(np.asarray(b, dtype=float) for b in box) for box in self.required]
+        except (TypeError, ValueError):
+            raise ValueError(f"{what}, got {self.required!r}") from None
+        out = []
+        for box in boxes:
+            if len(box) != 2 or box[0].shape != (n,) or box[1].shape != (n,):
+                raise ValueError(f"{what}, got {self.required!r}")
+            lo, hi = box
+            if not (np.isfinite(lo).all() and np.isfinite(hi).all() and (lo <= hi).all()):
+                raise ValueError(f"{what}, got {self.required!r}")
+            if (lo < np.asarray(self.state_lo, dtype=float)).any() or (hi > np.asarray(self.state_hi, dtype=float)).any():
+                raise ValueError(f"required box {[lo.tolist(), hi.tolist()]} leaves the state box X")
+            out.append((tuple(float(v) for v in lo), tuple(float(v) for v in hi)))
+        return tuple(out)
+
+    def required_boxes(self) -> tuple[np.ndarray, np.ndarray]:
+        """The required boxes as (K, n) arrays lo, hi (K = 0 when the system has none)."""
+        lo = np.array([b[0] for b in self.required], dtype=float).reshape(-1, self.n)
+        hi = np.array([b[1] for b in self.required], dtype=float).reshape(-1, self.n)
+        return lo, hi
+
+    def sample_required(self, rng: np.random.Generator, count: int) -> np.ndarray:
+        """``count`` points (about as many per box), uniform in each required box, with every box's corners first."""
+        lo, hi = self.required_boxes()
+        if not len(lo):
+            return np.zeros((0, self.n))
+        per = max(int(count) // len(lo), 1)
+        parts = []
+        for a, b in zip(lo, hi):
+            free = np.flatnonzero(b > a)[:10]  # corners of at most 2^10 per box
+            corners = np.tile(a, (2 ** len(free), 1))
+            for k, i in enumerate(free):
+                corners[(np.arange(len(corners)) >> k) & 1 == 1, i] = b[i]
+            parts.append(np.vstack([corners, a + (b - a) * rng.random((max(per - len(corners), 0), self.n))])[:max(per, 1)])
+        return np.vstack(parts)
 
     def _check_periodic(self, i: int) -> None:
         """Refuse a periodic state unless f, g and h are provably 2 pi periodic in it.

@@ -24,6 +24,23 @@ MARGIN = (0.5, 0.5, 0.5, 1.0, 1.0, 1.0, np.pi / 12, np.pi / 12, 0.5, 1.0, 1.0, 1
 INERTIA = (0.0082, 0.0082, 0.0149)  # kg m^2, diagonal
 GRAVITY = 9.81  # m/s^2
 OBSTACLE = ((-1.25, -0.5), (-0.125, 0.125))  # the slides' rectangle in x and y (S keeps out of it inflated by 0.25)
+# The obstacle flight (pcbf_verify.filters.flight): hovering starts in a box of positions before the obstacle and a goal
+# beyond it.  C must contain both (the system's ``required`` states): hovering, every other coordinate 0.
+FLIGHT_START = ((-2.3, -0.1, 1.3), (-1.9, 0.1, 1.7))  # x, y, z
+FLIGHT_GOAL = (0.5, 0.0, 1.5)
+GOAL_RADIUS = 0.1  # m: a flight has reached the goal this close to it
+
+
+def hovering_box(lo3, hi3) -> tuple:
+    """The 12-state box of hovering states over the positions [lo3, hi3] (velocities, angles and rates 0)."""
+    return (tuple(lo3) + (0.0,) * 9, tuple(hi3) + (0.0,) * 9)
+
+
+def flight_region() -> tuple:
+    """The start region and the cube of side 2 GOAL_RADIUS around the goal, hovering: the states C must contain."""
+    goal_lo = tuple(g - GOAL_RADIUS for g in FLIGHT_GOAL)
+    goal_hi = tuple(g + GOAL_RADIUS for g in FLIGHT_GOAL)
+    return (hovering_box(*FLIGHT_START), hovering_box(goal_lo, goal_hi))
 
 
 def quadrotor(mass: float = 1.0, sharpness: float = 20.0) -> ControlAffineSystem:
@@ -73,5 +90,6 @@ def quadrotor(mass: float = 1.0, sharpness: float = 20.0) -> ControlAffineSystem
         safe_set="outside the inflated obstacle (x <= -1.5 or x >= -0.25 or |y| >= 0.375) inside the flight box",
         true_safe=true_safe,
         safe_box=(SAFE_LO, SAFE_HI),
+        required=flight_region(),
         notes="m = 1 kg, I = diag(0.0082, 0.0082, 0.0149), F in [0, 2mg], |tau| <= (0.5, 0.5, 0.2) chosen where the slides are silent",
     )
