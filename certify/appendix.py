@@ -19,7 +19,7 @@ from certify.required import vacuous_reason
 BETA = M(r"$\beta$", r"$\beta$")
 CHECK_LABELS = {"grid": "dense grid", "nlp": "NLP search (IPOPT)", "proof": "interval proof", "edge": "edge rule",
                 "statistical": "sampling (PAC bound)", "emptiness": "C non-empty", "robust": "robust claim",
-                "containment": "C inside S"}
+                "containment": "C inside S", "required": "required states in C"}
 # Figures of the "Figures" section, paired two to a row in this order; the loop and closed-loop figures sit in
 # their own sections.
 PAIRED_FIGURES = ("sets", "margin", "proof", "robust_proof", "training")
@@ -64,6 +64,10 @@ def _proof_segments(cert: dict) -> list[Seg]:
     if inside is not None:  # a barrier not below h by construction (polynomial): C inside {h >= 0} was proved apart
         segs += [T(" C inside S ("), H_THETA, T(" "), GEQ, T(" 0 implies h "), GEQ, T(" 0 on X, check containment): "),
                  B(str(inside.get("status"))), T(".")]
+    required = check_of(cert, "required")
+    if required is not None:  # the system names states C must contain (certify.required)
+        segs += [T(" Required states inside C (interval bounds, check required): "), B(str(required.get("status"))),
+                 T(" ("), *prose(required.get("summary", "")), T(").")]
     return segs
 
 

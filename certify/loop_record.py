@@ -60,6 +60,7 @@ def loop_round_summary(row: Any) -> dict | None:
         "undecided_boxes": _loop_int(row.get("undecided_boxes")), "certified": certified,
         "train_margin": _loop_float(row.get("train_margin")),
         "finetune_steps": _loop_int(row.get("finetune_steps")),
+        "required_in_C": _loop_float(row.get("required_in_C")),
     }
 
 

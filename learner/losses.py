@@ -66,10 +66,13 @@ def feasibility_terms(
 
 
 def required_loss(barrier: NeuralBarrier, x: torch.Tensor, h: torch.Tensor, share: float) -> torch.Tensor:
-    """Mean of max(0, delta - (1 - share) h) over samples of the system's required states.
+    """max(0, delta - (1 - share) h) over samples of the system's required states, averaged over those that violate it.
 
     Zero exactly where h_theta >= share * h, so the required states sit inside C with a margin that scales with
-    h (dimensionless, and never asking for more than S gives: h_theta <= h always); charged in delta's units,
-    as L_vol is, so the weight compares the two.
+    h (dimensionless, and never asking for more than S gives: h_theta <= h always).  Averaged over the violating
+    samples, not all of them: the requirement holds at every required state, so a few samples leaving must weigh
+    as much as many (measured on the quadrotor's loop: with the plain mean its fine-tunes let 2.5 % of the start
+    region and 24 % of the goal's cube leave C, docs/training.md).
     """
-    return torch.relu(barrier.delta(x) - (1.0 - share) * h).mean()
+    hinge = torch.relu(barrier.delta(x) - (1.0 - share) * h)
+    return hinge.sum() / max(int((hinge > 0).sum()), 1)

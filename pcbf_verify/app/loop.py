@@ -117,6 +117,7 @@ class RoundRecord:
     proof_seconds: float | None = None  # the proof's own time (None: it did not run)
     finetune_steps: int = 0  # the steps of the fine-tune after this round (0: none; fewer than configured: stopped early)
     expand_steps: int = 0  # the Pareto steps of the expansion after this certified round (0: none)
+    required_in_C: float | None = None  # share of the training's samples of the required states inside C (None: none)
 
 
 @dataclass
@@ -395,6 +396,14 @@ def _kept_best(best: dict | None, record: RoundRecord, state: dict) -> dict | No
     return best
 
 
+def _required_share(trainer: Trainer, barrier) -> float | None:
+    """The share of the trainer's samples of the system's required states inside ``barrier``'s C (None: none)."""
+    if trainer.required_x is None:
+        return None
+    with torch.no_grad():
+        return float((trainer.required_h - barrier.delta(trainer.required_x) >= 0).double().mean())
+
+
 def _checked_round(run: _LoopRun, barrier, loop: LoopConfig, seed: int, index: int, kind: str = "round"):
     """Run one round's checks on ``barrier`` with ``loop``'s budgets; return (record, certified, counterexamples, proof)."""
     grid, nlp, proof, edge, found = run.checks(barrier, loop, seed)
@@ -417,6 +426,7 @@ def _checked_round(run: _LoopRun, barrier, loop: LoopConfig, seed: int, index: i
         undecided_boxes=int(proof.figures.get("undecided_boxes", 0)) if proof is not None else 0,
         certified=certified,
         train_margin=run.trainer.margin,
+        required_in_C=_required_share(run.trainer, barrier),
         counterexample_points=[list(map(float, c.x)) for c in found[:50]],
         kind=kind,
         proof_seconds=float(proof.seconds) if proof is not None else None,
@@ -429,10 +439,11 @@ def _say_round(verbose: bool, record: RoundRecord) -> None:
     mm = f"{record.min_margin:.4f}" if record.min_margin is not None else "n/a"
     what = "" if record.kind == "round" else f" ({record.kind})"
     tuned = f", fine-tune {record.finetune_steps} steps" if record.finetune_steps else ""
+    held = f", required states {100 * record.required_in_C:.1f}% in C" if record.required_in_C is not None else ""
     _say(
         verbose,
         f"  round {record.round}{what}: area {record.area_C:.3f}{cov}, min c {mm}, counterexamples {record.counterexamples}, "
-        f"proof {record.proof}, edge {record.edge}{tuned} ({record.seconds:.1f} s)",
+        f"proof {record.proof}, edge {record.edge}{held}{tuned} ({record.seconds:.1f} s)",
     )
 
 

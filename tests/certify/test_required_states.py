@@ -121,3 +121,13 @@ def test_required_samples_hold_every_corner_and_stay_in_their_boxes():
         assert any(np.allclose(p, corner) for p in first[:4])
     assert np.all((first >= INSIDE[0]) & (first <= INSIDE[1])) and np.allclose(second, [1.5, 0.0])
     assert get_system("double_integrator").sample_required(np.random.default_rng(0), 10).shape == (0, 2)
+
+
+def test_the_appendix_says_why_a_run_is_vacuous_and_that_the_required_states_were_proved():
+    from certify.appendix import render_appendix
+    from certify.run import certify_barrier
+
+    for boxes, words in (([INSIDE, POINT], "Required states inside C"), ([INSIDE, SEGMENT], "C is not shown to contain")):
+        cert = json.loads(json.dumps(certify_barrier(_with_required(boxes), CertifyOptions(**FAST)).to_dict()))
+        markdown, latex = render_appendix(cert, [])
+        assert words in markdown and words in latex
