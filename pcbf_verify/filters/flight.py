@@ -20,7 +20,16 @@ from pcbf_verify.filters.cbf_qp import CBFQP
 from pcbf_verify.filters.simulate import sample_in_set, simulate
 from pcbf_verify.filters.study import run_row
 from pcbf_verify.jsonsafe import json_safe
-from pcbf_verify.systems.quadrotor import FLIGHT_GOAL, FLIGHT_START, GOAL_RADIUS, GRAVITY, INERTIA, OBSTACLE
+from pcbf_verify.systems.quadrotor import (
+    FLIGHT_GOAL,
+    FLIGHT_START,
+    GOAL_RADIUS,
+    GRAVITY,
+    INERTIA,
+    OBSTACLE,
+    SAFE_HI,
+    SAFE_LO,
+)
 
 
 @dataclass(frozen=True)
@@ -153,21 +162,38 @@ def flight_plot(runs: list, entry: dict, max_trajectories: int = 20):
         top.add_patch(Rectangle((x0, y0), x1 - x0, y1 - y0, color="0.3", label="obstacle"))
         top.add_patch(Rectangle((x0 - 0.25, y0 - 0.25), x1 - x0 + 0.5, y1 - y0 + 0.5, fill=False, ls="--",
                                 color="0.3", label="inflated (edge of S)"))
+        # The view is the flight box of S (x, y) with a rim: a path that leaves it is cut at the frame and counted.
+        (bx0, by0), (bx1, by1) = SAFE_LO[:2], SAFE_HI[:2]
+        top.add_patch(Rectangle((bx0, by0), bx1 - bx0, by1 - by0, fill=False, ls=":", color="0.5", label="flight box of S"))
+        rim = 0.4
+        view = (bx0 - rim, bx1 + rim, by0 - rim, by1 + rim)
         styles = {"cbf_qp": ("tab:blue", "CBF-QP"), "unfiltered": ("tab:red", "unfiltered")}
+        notes, far = [], 0.0
         for run in runs:
             key = run.name.split("/")[0]
             color, label = styles.get(key, ("k", key))
             path = run.fine_states()[:max_trajectories]
             t = np.linspace(0.0, float(run.t[-1]), path.shape[1])
+            out = np.any((path[..., 0] < view[0]) | (path[..., 0] > view[1]) | (path[..., 1] < view[2])
+                         | (path[..., 1] > view[3]), axis=1)
+            if out.any():
+                notes.append(f"{label}: {int(out.sum())} of {len(path)} paths leave this view")
             for j, p in enumerate(path):
                 top.plot(p[:, 0], p[:, 1], color=color, lw=0.8, alpha=0.7, label=label if j == 0 else None)
-                dist.plot(t, obstacle_distance(p), color=color, lw=0.8, alpha=0.7, label=label if j == 0 else None)
+                d = obstacle_distance(p)
+                far = max(far, float(np.max(d[np.all((p[:, :2] >= (view[0], view[2])) & (p[:, :2] <= (view[1], view[3])),
+                                                     axis=1)], initial=0.0)))
+                dist.plot(t, d, color=color, lw=0.8, alpha=0.7, label=label if j == 0 else None)
         goal = entry["flight"]["goal"]
         top.plot(goal[0], goal[1], "k*", ms=10, label="goal")
-        top.set(xlabel="x [m]", ylabel="y [m]", title="flight past the obstacle (top view)", aspect="equal")
+        top.set(xlabel="x [m]", ylabel="y [m]", title="flight past the obstacle (top view)", aspect="equal",
+                xlim=view[:2], ylim=view[2:])
         top.legend(fontsize=7, loc="upper left")
+        if notes:
+            top.text(0.99, 0.01, "\n".join(notes), transform=top.transAxes, ha="right", va="bottom", fontsize=7)
         dist.axhline(0.0, color="0.3", lw=0.8)
-        dist.set(xlabel="t [s]", ylabel="distance to obstacle [m]", title="distance to the obstacle")
+        dist.set(xlabel="t [s]", ylabel="distance to obstacle [m]", title="distance to the obstacle (within the view)",
+                 ylim=(-0.05, 1.1 * max(far, 0.5)))
         dist.legend(fontsize=7)
         fig.tight_layout()
         return fig
