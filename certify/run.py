@@ -11,8 +11,9 @@ The verdict never says more than was shown:
 A claim that holds (either level above) on a C that is not shown non-empty, or whose estimated
 volume is below ``min_volume`` vol(X), is ``vacuous`` (exit 5, 0 with ``allow_vacuous``), with the
 level the claim was shown at; so is a run whose interval bounds prove h_theta < 0 on all of X
-(the claim then holds vacuously, level sound).  See certify.emptiness.  ``refuted`` always wins:
-a counterexample is itself a point of C.
+(the claim then holds vacuously, level sound).  See certify.emptiness.  So is a claim on a C not proved to
+contain the system's required states (certify.required).  ``refuted`` always wins: a counterexample is itself a
+point of C.
 
 A check that raises is recorded with status ``error`` and can only make the verdict
 inconclusive; it never counts as passed.
