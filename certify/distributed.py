@@ -1,9 +1,14 @@
 """The sound proof as coarse Dask tasks (fixed subtrees of the branch-and-bound), and the checks of a cluster run.
 
 The proof box is cut into a fixed grid of sub-boxes (``subtree_boxes``: the number depends on
-the dimension only, never on the workers); each sub-box is one task that runs the prover's
-branch-and-bound (``certify.prove.condition_decider``) to the end or to its share of the box
-budget.  The tasks run through ``certify.cluster.run_tasks`` (in-process without a session), and
+the dimension only, never on the workers), and consecutive sub-boxes are grouped into ``TASK_GROUPS``
+tasks.  Each task runs the prover's branch-and-bound (``certify.prove.condition_decider``) from the
+first grids of its sub-boxes together, to the end or to its share of the box budget: one batch then
+holds the boxes of several sub-boxes, so the fixed cost of a decision (the interval programs' walk,
+about 0.1 s per call for a 6-state barrier) is paid once for all of them (measured: 64 tasks of one
+sub-box each took 33 s in-process for a 6-state proof that the whole box takes in 9 s).  Boxes are
+split by the proof box's scale, as in ``certify.prove``, so a box's fate does not depend on its
+group.  The tasks run through ``certify.cluster.run_tasks`` (in-process without a session), and
 the verdict and every count are sums over the tasks in task order, so they do not depend on the
 number of workers.  The time budget is one deadline for all tasks (``--proof-seconds`` keeps its
 meaning of wall time): a task cut short by it leaves undecided boxes, and the verdict is then
@@ -37,10 +42,11 @@ from certify.prove import (
 from certify.results import CheckResult
 from certify.run import Checks
 from certify.sampling_tasks import nlp_from_points
-from certify.search import Budget, Region, boxes_volume, branch_and_bound, stack_boxes
+from certify.search import Budget, Region, boxes_volume, branch_and_bound, initial_boxes, stack_boxes
 from certify.statistical import StatisticalConfig, statistical_check
 
 TASK_TARGET = 32  # subtrees per proof (about; rounded to a grid)
+TASK_GROUPS = 8  # tasks per proof: groups of consecutive subtrees (fixed, so counts never depend on the workers)
 
 
 def subtree_boxes(lo: np.ndarray, hi: np.ndarray, target: int = TASK_TARGET) -> tuple[np.ndarray, np.ndarray]:
@@ -57,23 +63,28 @@ def subtree_boxes(lo: np.ndarray, hi: np.ndarray, target: int = TASK_TARGET) -> 
 
 
 def prove_subtree(barrier, item: dict) -> dict:
-    """Branch-and-bound of ``prove`` on one sub-box of the proof box (a task): counts, undecided boxes, violations.
+    """Branch-and-bound of ``prove`` on a group of sub-boxes of the proof box (a task): counts, undecided boxes,
+    violations.
 
-    ``item``: lo, hi, margin, level, settings (ProofSettings: the box budget is this task's share)
-    and deadline (time.time() at which the whole proof stops).  Deterministic for a given sub-box
-    and box budget when the deadline is not reached.
+    ``item``: lo, hi ((k, n): the group's sub-boxes), margin, level, settings (ProofSettings: the box budget is this
+    task's share) and deadline (time.time() at which the whole proof stops).  The search starts from every
+    sub-box's own grid of about 64 boxes, in one queue, and splits by the proof box's scale.  Deterministic for a
+    given group and box budget when the deadline is not reached.
     """
     settings: ProofSettings = item["settings"]
-    lo, hi = np.asarray(item["lo"], dtype=float), np.asarray(item["hi"], dtype=float)
+    lo, hi = np.atleast_2d(np.asarray(item["lo"], dtype=float)), np.atleast_2d(np.asarray(item["hi"], dtype=float))
     n = barrier.system.n
     seconds = item["deadline"] - time.time()
     if seconds <= 0:  # the proof's time is spent before this subtree started: all of it stays undecided
         return {"boxes_evaluated": 0, "max_depth": 0, "proved_boxes": 0, "outside_boxes": 0,
-                "undecided": np.stack([lo, hi])[None], "c_lower_bound": None, "counterexamples": [],
+                "undecided": np.stack([lo, hi], axis=1), "c_lower_bound": None, "counterexamples": [],
                 "stopped_by": "time", "seconds": 0.0}
+    firsts = [initial_boxes(Region.of(a, b, initial_target=64)) for a, b in zip(lo, hi)]
+    start = (np.concatenate([f[0] for f in firsts]), np.concatenate([f[1] for f in firsts]))
+    box_lo, box_hi = proof_box(barrier.system)
     decide = condition_decider(barrier, float(item["margin"]), float(item["level"]), settings)
-    search = branch_and_bound(decide, Region.of(lo, hi, initial_target=64),
-                              Budget(int(settings.max_boxes), float(seconds), int(settings.batch)))
+    search = branch_and_bound(decide, Region.of(box_lo, box_hi), Budget(int(settings.max_boxes), float(seconds),
+                                                                      int(settings.batch)), boxes=start)
     bounds = np.concatenate(search.bounds) if search.bounds else np.zeros(0)
     return {
         "boxes_evaluated": int(search.evaluated),
@@ -102,16 +113,17 @@ def prove_distributed(barrier, margin: float = 0.0, level: float = 0.0, settings
         return skipped_result("proof", barrier, "proof")
     lo, hi = proof_box(system)
     blo, bhi = subtree_boxes(lo, hi, tasks)
-    share = ProofSettings.with_overrides(settings, {"max_boxes": max(1, -(-int(settings.max_boxes) // len(blo)))})
+    groups = [g for g in np.array_split(np.arange(len(blo)), min(TASK_GROUPS, len(blo))) if len(g)]
+    share = ProofSettings.with_overrides(settings, {"max_boxes": max(1, -(-int(settings.max_boxes) // len(groups)))})
     start = time.perf_counter()
     deadline = time.time() + float(settings.max_seconds)
-    items = [{"lo": blo[i], "hi": bhi[i], "margin": float(margin), "level": float(level), "settings": share,
-              "deadline": deadline} for i in range(len(blo))]
+    items = [{"lo": blo[g], "hi": bhi[g], "margin": float(margin), "level": float(level), "settings": share,
+              "deadline": deadline} for g in groups]
     parts = run_tasks(session, prove_subtree, barrier, items)
-    return _combine(parts, system, lo, hi, time.perf_counter() - start, float(margin), len(blo))
+    return _combine(parts, system, lo, hi, time.perf_counter() - start, float(margin), len(groups), len(blo))
 
 
-def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, tasks: int) -> CheckResult:
+def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, tasks: int, subtrees: int) -> CheckResult:
     """One CheckResult from the subtrees, in task order (so the first counterexample is the same on any cluster)."""
     n = system.n
     undecided = stack_boxes([p["undecided"] for p in parts if len(p["undecided"])], n)
@@ -121,6 +133,7 @@ def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, t
     figures = {
         "margin": margin,
         "tasks": tasks,
+        "subtrees": subtrees,
         "boxes_evaluated": sum(p["boxes_evaluated"] for p in parts),
         "proved_boxes": sum(p["proved_boxes"] for p in parts),
         "outside_boxes": sum(p["outside_boxes"] for p in parts),
@@ -138,7 +151,7 @@ def _combine(parts: list[dict], system, lo, hi, seconds: float, margin: float, t
         status, summary = "inconclusive", f"{len(undecided)} boxes undecided after {figures['boxes_evaluated']} boxes"
     else:
         status = "passed"
-        summary = f"proved on C in {tasks} subtrees: c >= {figures['c_lower_bound']:.4g}, {figures['boxes_evaluated']} boxes"
+        summary = f"proved on C in {subtrees} subtrees ({tasks} tasks): c >= {figures['c_lower_bound']:.4g}, {figures['boxes_evaluated']} boxes"
     return CheckResult("proof", status, summary, seconds, figures, cex, {"undecided": undecided})
 
 

@@ -230,11 +230,17 @@ def branch_and_bound(
     budget: Budget,
     progress: Callable[[float, str], None] | None = None,
     label: str = "proof",
+    boxes: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> Search:
-    """Split boxes of the region (along its free axes) until each is proved or outside, or the budget ends."""
+    """Split boxes of the region (along its free axes) until each is proved or outside, or the budget ends.
+
+    ``boxes`` (lo, hi): the first boxes, instead of the region's own grid (``initial_boxes``); they must tile the
+    part of the region to decide.  The region still scales the split rule and the progress.
+    """
     start = time.perf_counter()
-    total_volume = region.volume_of(region.lo[None], region.hi[None])
-    blo, bhi = initial_boxes(region)
+    blo, bhi = initial_boxes(region) if boxes is None else (np.asarray(boxes[0], dtype=float),
+                                                              np.asarray(boxes[1], dtype=float))
+    total_volume = region.volume_of(blo, bhi)
     queue: deque = deque([(blo, bhi, np.zeros(len(blo), dtype=int))])
     queued, decided_volume, out = len(blo), 0.0, Search()
     while queue:
