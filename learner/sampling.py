@@ -98,3 +98,13 @@ def boundary_points(
     points = a
     values = {k: torch.as_tensor(v) for k, v in system.evaluate(points.numpy()).items()}
     return points, values
+
+
+def neighbourhood(points: np.ndarray, system: ControlAffineSystem, count: int, radius: float, rng) -> np.ndarray:
+    """The points and a Gaussian cloud of neighbours around each, clipped to X."""
+    points = np.atleast_2d(points)
+    if len(points) == 0:
+        return points.reshape(0, system.n)
+    scale = radius * (system.hi - system.lo)
+    cloud = points[:, None, :] + rng.normal(size=(len(points), count, system.n)) * scale
+    return np.clip(np.concatenate([points, cloud.reshape(-1, system.n)]), system.lo, system.hi)

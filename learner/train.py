@@ -127,12 +127,13 @@ class Trainer:
         return self.config.required_weight * required_loss(self.barrier, self.required_x, self.required_h,
                                                             self.config.required_share)
 
-    def required_fraction(self) -> float | None:
-        """The share of the required samples inside C (None without required states)."""
+    def required_fraction(self, barrier: NeuralBarrier | None = None) -> float | None:
+        """The share of the required samples inside C of ``barrier`` (default: the trainer's); None without any."""
         if self.required_x is None:
             return None
+        barrier = self.barrier if barrier is None else barrier
         with torch.no_grad():
-            return float((self.required_h - self.barrier.delta(self.required_x) >= 0).double().mean())
+            return float((self.required_h - barrier.delta(self.required_x) >= 0).double().mean())
 
     def _start_network(self, barrier: NeuralBarrier) -> None:
         """Train ``barrier`` from step 0: its optimizer, Omega_beta's band and the step counter start afresh."""

@@ -28,6 +28,7 @@ import torch
 
 from certify.required import prove_required
 from certify.run import Checks
+from learner.sampling import neighbourhood
 from learner.train import TrainConfig, Trainer
 from pcbf_verify.app.progress import make_progress
 from pcbf_verify.checkpoint import load_model, save_model
@@ -139,16 +140,6 @@ class LoopResult:
         rounds = len(self.rounds) - checks
         done = f"{rounds} round{'s' * (rounds != 1)}" + (f" and {checks} scale check{'s' * (checks != 1)}" if checks else "")
         return f"pcbf-train: {self.system.name}: {state} after {done} in {self.seconds:.1f} s{area}{cov} -> {self.output}"
-
-
-def neighbourhood(points: np.ndarray, system: ControlAffineSystem, count: int, radius: float, rng) -> np.ndarray:
-    """The points and a Gaussian cloud of neighbours around each, clipped to X."""
-    points = np.atleast_2d(points)
-    if len(points) == 0:
-        return points.reshape(0, system.n)
-    scale = radius * (system.hi - system.lo)
-    cloud = points[:, None, :] + rng.normal(size=(len(points), count, system.n)) * scale
-    return np.clip(np.concatenate([points, cloud.reshape(-1, system.n)]), system.lo, system.hi)
 
 
 def _box_centres(boxes: np.ndarray) -> np.ndarray:
@@ -396,14 +387,6 @@ def _kept_best(best: dict | None, record: RoundRecord, state: dict) -> dict | No
     return best
 
 
-def _required_share(trainer: Trainer, barrier) -> float | None:
-    """The share of the trainer's samples of the system's required states inside ``barrier``'s C (None: none)."""
-    if trainer.required_x is None:
-        return None
-    with torch.no_grad():
-        return float((trainer.required_h - barrier.delta(trainer.required_x) >= 0).double().mean())
-
-
 def _checked_round(run: _LoopRun, barrier, loop: LoopConfig, seed: int, index: int, kind: str = "round"):
     """Run one round's checks on ``barrier`` with ``loop``'s budgets; return (record, certified, counterexamples, proof)."""
     grid, nlp, proof, edge, found = run.checks(barrier, loop, seed)
@@ -426,7 +409,7 @@ def _checked_round(run: _LoopRun, barrier, loop: LoopConfig, seed: int, index: i
         undecided_boxes=int(proof.figures.get("undecided_boxes", 0)) if proof is not None else 0,
         certified=certified,
         train_margin=run.trainer.margin,
-        required_in_C=_required_share(run.trainer, barrier),
+        required_in_C=run.trainer.required_fraction(barrier),
         counterexample_points=[list(map(float, c.x)) for c in found[:50]],
         kind=kind,
         proof_seconds=float(proof.seconds) if proof is not None else None,
