@@ -31,6 +31,12 @@ def _loop_float(value: Any) -> float | None:
     return value if math.isfinite(value) else None
 
 
+def _share(value: Any) -> float | None:
+    """Return a finite float in [0, 1] (a share), or None."""
+    value = _loop_float(value)
+    return value if value is not None and 0.0 <= value <= 1.0 else None
+
+
 def _loop_text(value: Any, limit: int = _LOOP_TEXT_LIMIT) -> str | None:
     """Return a one-line string of at most ``limit`` characters, or None."""
     if not isinstance(value, str) or not value.strip():
@@ -60,7 +66,7 @@ def loop_round_summary(row: Any) -> dict | None:
         "undecided_boxes": _loop_int(row.get("undecided_boxes")), "certified": certified,
         "train_margin": _loop_float(row.get("train_margin")),
         "finetune_steps": _loop_int(row.get("finetune_steps")),
-        "required_in_C": _loop_float(row.get("required_in_C")),
+        "required_in_C": _share(row.get("required_in_C")),
     }
 
 

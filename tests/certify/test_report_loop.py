@@ -182,9 +182,9 @@ def hostile_rows() -> tuple[list, list[int]]:
         # kept, with the damaged optional fields as n/a:
         {**GOOD, "round": 1, "coverage": "high", "min_margin": float("nan"), "leak": torch.tensor(1.0),
          "seconds": float("-inf"), "proof": 3, "undecided_boxes": -2, "train_margin": [1], "kind": "x" * 500,
-         "finetune_steps": -3},
+         "finetune_steps": -3, "required_in_C": 5.0},
         {**GOOD, "round": 2.0, "certified": True, "proof": "passed", "edge": "passed", "counterexamples": 0,
-         "finetune_steps": 75},  # kept
+         "finetune_steps": 75, "required_in_C": 1.0},  # kept
     ]
     return rows, [0, 16, 17]
 
@@ -195,8 +195,9 @@ def test_malformed_rows_are_skipped_and_nothing_crashes(tmp_path):
     assert [r["round"] for r in summary["rounds"]] == [0, 1, 2] and summary["skipped_rows"] == len(rows) - len(kept)
     damaged = summary["rounds"][1]
     assert all(damaged[k] is None for k in ("coverage", "min_margin", "leak", "seconds", "proof", "undecided_boxes",
-                                            "train_margin", "finetune_steps"))
+                                            "train_margin", "finetune_steps", "required_in_C"))
     assert summary["rounds"][0]["finetune_steps"] is None and summary["rounds"][2]["finetune_steps"] == 75
+    assert summary["rounds"][2]["required_in_C"] == 1.0  # a share: 5.0 above is not one
     assert len(damaged["kind"]) <= 40 and summary["margin"] is None and summary["best_round"] == 2
     cert = with_loop({"rounds": rows, "best": {"round": 2, "area_C": 50.0}})
     folder = write_report(cert, tmp_path / "report")
