@@ -55,7 +55,8 @@ exit codes:
   4  internal error (a bug in pcbf-verify, printed with its traceback; not a verdict)
   5  vacuous: the claim holds (level sound or statistical) but C = {h_theta >= 0} is empty, not shown
      non-empty (no re-checked point with h_theta >= 0 was found), its estimated volume is below
-     --min-volume, or it is not shown to contain the system's required states; nothing is protected. --allow-vacuous turns it into 0 (the verdict still says vacuous)
+     --min-volume, or it is not shown to contain the system's required states; nothing is protected.
+     --allow-vacuous turns it into 0 (the verdict still says vacuous)
   130 interrupted
 
 The exit code follows the nominal claim only: the robust claim of --disturbance has its own status

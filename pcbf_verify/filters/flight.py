@@ -29,6 +29,7 @@ from pcbf_verify.systems.quadrotor import (
     OBSTACLE,
     SAFE_HI,
     SAFE_LO,
+    hovering_box,
 )
 
 
@@ -86,9 +87,8 @@ def flight_starts(barrier, count: int, flight: Flight, rng: np.random.Generator)
     n = barrier.system.n
     if n != 12:
         raise FilterInputError(f"the obstacle flight is for the 12-state quadrotor; this system has {n} states")
-    lo, hi = np.zeros(n), np.zeros(n)
-    lo[:3], hi[:3] = flight.start_lo, flight.start_hi
     # Uniform in the position box, the other coordinates exactly 0 (a box of zero width there).
+    lo, hi = (np.array(side, dtype=float) for side in hovering_box(flight.start_lo, flight.start_hi))
     return sample_in_set(barrier.system, barrier.h, count, rng, level=flight.tolerance, box=(lo, hi))
 
 

@@ -168,7 +168,7 @@ class ControlAffineSystem:
             corners = np.tile(a, (2 ** len(free), 1))
             for k, i in enumerate(free):
                 corners[(np.arange(len(corners)) >> k) & 1 == 1, i] = b[i]
-            parts.append(np.vstack([corners, a + (b - a) * rng.random((max(per - len(corners), 0), self.n))])[:max(per, 1)])
+            parts.append(np.vstack([corners, a + (b - a) * rng.random((max(per - len(corners), 0), self.n))])[:per])
         return np.vstack(parts)
 
     def _check_periodic(self, i: int) -> None:
