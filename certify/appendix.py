@@ -225,7 +225,8 @@ def _claim_block(doc: Doc, cert: dict) -> None:
     hidden = arch.get("hidden") if isinstance(arch.get("hidden"), list) else None
     form = [T(" Here "), mt(r"h_\theta = h - \mathrm{MLP}_\theta^2"), T(" is a neural barrier"),
             T("" if not hidden else f" (hidden widths {', '.join(str(h) for h in hidden)}"
-              + (f", {arch['activation']})" if isinstance(arch.get("activation"), str) else ")")),
+              + (f", {arch['activation']}" if isinstance(arch.get("activation"), str) else "")
+              + (", a softplus output layer, so MLP > 0)" if arch.get("output") == "softplus" else ")")),
             T(", the parameterization of the Pareto CBF "), cite_keys("cao2024pcbf"), T(".")] if kind == "neural" else \
         [T(" Here "), H_THETA, T(" is a hand-written (analytic) expression.")]
     doc.para(T("The edge rule speaks of "), *faces,

@@ -25,6 +25,7 @@ import torch
 from pcbf_verify.barrier import Barrier
 from pcbf_verify.graph import NumpyBackend, Program
 from pcbf_verify.ops import get_activation
+from pcbf_verify.ops.network import output_activation
 from pcbf_verify.systems.base import casadi_name
 
 EVALUATOR_CHUNK = 8192  # points per chunk: 8192-16384 measured fastest (a layer's (32, N) still in cache)
@@ -91,6 +92,7 @@ class FastEvaluator:
             self.layers = [(torch.from_numpy(W), torch.from_numpy(b)[:, None]) for W, b in form.weights]
             self.activation = form.activation
             self.act = get_activation(self.activation)
+            self.output_act = output_activation(form.output)  # after the plain last layer (None: none)
             self.center, self.scale, self.periodic = form.center, form.scale, tuple(form.periodic)
             if self.activation == "tanh":
                 self._fold_tanh()
@@ -146,7 +148,8 @@ class FastEvaluator:
         return torch.from_numpy(np.stack(rows, axis=0))
 
     def _forward(self, x: np.ndarray) -> tuple[np.ndarray, list[tuple[torch.Tensor | None, torch.Tensor]]]:
-        """MLP output (N,) and, per hidden layer, what the sweep needs: (pre-activation, value), for tanh (None, r).
+        """MLP output (N,) and, per hidden layer, what the sweep needs: (pre-activation, value), for tanh (None, r);
+        with a softplus output layer one more entry, (pre-activation, value) of the output (1, N).
 
         e = exp(-2a) overflows to inf for a < -354, which gives r = 0, tanh = -1 exactly: the overflow is harmless.
         """
@@ -160,17 +163,29 @@ class FastEvaluator:
                 torch.reciprocal(z, out=z)
                 saved.append((None, z))
             w2, c = self.fold_out
-            return torch.addmm(c, w2, z)[0].numpy(), saved
+            return self._output(torch.addmm(c, w2, z), saved)
         for W, b in self.layers[:-1]:
             a = torch.addmm(b, W, z)
             z = self.act.torch(a)
             saved.append((a, z))
         W_last, b_last = self.layers[-1]
-        out = torch.addmm(b_last, W_last, z)[0]
-        return out.numpy(), saved
+        return self._output(torch.addmm(b_last, W_last, z), saved)
+
+    def _output(self, pre: torch.Tensor, saved: list) -> tuple[np.ndarray, list]:
+        """The output (N,) from the last layer's (1, N); a softplus output layer saves its own entry for the sweep."""
+        if self.output_act is None:
+            return pre[0].numpy(), saved
+        value = self.output_act.torch(pre)
+        saved.append((pre, value))
+        return value[0].numpy(), saved
 
     def _backward(self, x: np.ndarray, saved: list[tuple[torch.Tensor | None, torch.Tensor]]) -> np.ndarray:
         """Gradient of the MLP output in x (N, n) from the forward pass's saved layers (a reverse sweep)."""
+        scale_out = None
+        if self.output_act is not None:  # d softplus(y) / dy at the output, (1, N)
+            pre, value = saved[-1]
+            saved = saved[:-1]
+            scale_out = self.output_act.torch_derivative(pre, value)
         if self.activation == "tanh":
             delta = self.fold_seed
             for Wt, (_, r) in zip(reversed(self.fold_back), reversed(saved)):
@@ -183,7 +198,8 @@ class FastEvaluator:
                 d = self.act.torch_derivative(pre, value)
                 d.mul_(delta)
                 delta = torch.mm(W.T, d)
-        delta = delta.expand(-1, len(x)).numpy()
+        delta = delta.expand(-1, len(x))
+        delta = (delta if scale_out is None else delta * scale_out).numpy()
         xt = x.T
         grad = np.empty_like(x)
         k = 0

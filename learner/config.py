@@ -7,6 +7,7 @@ import numbers
 from dataclasses import asdict, dataclass, field
 
 METHODS = ("pareto", "linear")
+OUTPUTS = ("linear", "softplus")  # pcbf_verify.ops.network.OUTPUTS (learner imports no network code for its config)
 SAMPLINGS = ("inside", "boundary")
 VOLUME_DOMAINS = ("S", "C")
 FEASIBILITY_PER = ("S", "C")
@@ -40,6 +41,12 @@ class TrainConfig:
     boundary_samples: int = 1024
     hidden: tuple = (32, 32)
     activation: str = "tanh"
+    # The output layer: "linear" (plain), or "softplus": MLP > 0 everywhere, so delta = MLP^2 has no zero set where
+    # C = S would stick.  Measured (docs/training.md, "A positive output layer"): on the 12-state quadrotor 8x fewer
+    # violating samples and a larger C; on the double integrator 5/5 seeds certified at 97.6-98.1 %; but the
+    # pendulums' loops certify less (pendulum_lqr 0 of 4 seeds), so it is an option, not the default.
+    output: str = "linear"
+    output_start: float = 0.05  # a softplus output starts at about this value everywhere: C = {h >= 0.0025}
     gamma: float | str = 1.0  # alpha(s) = gamma s; "rate": from the system's rate of h (learner.rate.default_gamma)
     margin: float = 0.005  # training margin m_train > the certified margin, so the proof has slack
     band: float = 0.0  # the condition is trained on {h_theta >= -band}
@@ -89,6 +96,10 @@ class TrainConfig:
     log_every: int = 10
 
     def __post_init__(self):
+        if self.output not in OUTPUTS:
+            raise ValueError(f"output must be one of {OUTPUTS}")
+        if not (_finite(self.output_start) and 0 < self.output_start <= 1):
+            raise ValueError("output_start must be a finite number in (0, 1]")
         if self.method not in METHODS:
             raise ValueError(f"method must be one of {METHODS}")
         if self.sampling not in SAMPLINGS:

@@ -6,6 +6,7 @@ runs single precision-free (float64) on the CPU.
 
 from __future__ import annotations
 
+import math
 import sys
 import time
 from collections import deque
@@ -60,11 +61,15 @@ def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarr
     integrator's kernel at equal iterations, see docs/training.md).
     """
     gamma = default_gamma(system) if config.gamma == "rate" else config.gamma
-    barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(gamma))
+    barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(gamma),
+                            output=config.output)
     with torch.no_grad():
         barrier.mlp.layers[0].weight.mul_(config.init_scale)
         barrier.mlp.layers[-1].weight.mul_(0.1)
-        barrier.mlp.layers[-1].bias.zero_()
+        if config.output == "softplus":  # softplus(b) = output_start: MLP starts small and positive everywhere
+            barrier.mlp.layers[-1].bias.fill_(math.log(math.expm1(config.output_start)))
+        else:
+            barrier.mlp.layers[-1].bias.zero_()
     return barrier
 
 

@@ -37,6 +37,7 @@ from pcbf_verify.ops.network import (
     mlp_casadi,
     mlp_interval,
     mlp_torch,
+    output_activation,
 )
 from pcbf_verify.systems.base import ControlAffineSystem
 from pcbf_verify.systems.periodic import not_periodic_in
@@ -79,6 +80,7 @@ class NetworkForm:
     center: np.ndarray
     scale: np.ndarray
     periodic: tuple[bool, ...]
+    output: str = "linear"  # the output layer: plain or softplus (pcbf_verify.ops.network.OUTPUTS)
 
 
 class Barrier(ABC):
@@ -178,15 +180,17 @@ class Barrier(ABC):
 class MLP(nn.Module):
     """Fully connected network with a smooth activation and a scalar output."""
 
-    def __init__(self, in_features: int, hidden: tuple[int, ...], activation: str = "tanh"):
+    def __init__(self, in_features: int, hidden: tuple[int, ...], activation: str = "tanh", output: str = "linear"):
         super().__init__()
         get_activation(activation)  # ValueError for an unknown name
+        output_activation(output)
         sizes = [in_features, *hidden, 1]
         self.layers = nn.ModuleList(nn.Linear(a, b, dtype=torch.float64) for a, b in zip(sizes[:-1], sizes[1:]))
         self.activation_name = activation
+        self.output = output
 
     def forward(self, z: torch.Tensor) -> torch.Tensor:
-        return mlp_torch(z, list(self.layers), self.activation_name)
+        return mlp_torch(z, list(self.layers), self.activation_name, self.output)
 
 
 class NeuralBarrier(nn.Module, Barrier):
@@ -201,6 +205,7 @@ class NeuralBarrier(nn.Module, Barrier):
         hidden: tuple[int, ...] = (32, 32),
         activation: str = "tanh",
         alpha: Alpha | None = None,
+        output: str = "linear",
     ):
         super().__init__()
         self.system = system
@@ -212,12 +217,17 @@ class NeuralBarrier(nn.Module, Barrier):
         self.register_buffer("scale", torch.tensor(scale, dtype=torch.float64))
         self.periodic = tuple(bool(p) for p in system.periodic)
         self.in_features = feature_count(self.periodic)
-        self.mlp = MLP(self.in_features, self.hidden, activation)
+        self.mlp = MLP(self.in_features, self.hidden, activation, output)
         self.register_buffer("vertices", torch.tensor(system.inputs.vertices, dtype=torch.float64))
 
     @property
     def activation(self) -> str:
         return self.mlp.activation_name
+
+    @property
+    def output(self) -> str:
+        """The output layer: "linear" (plain) or "softplus" (MLP > 0 everywhere)."""
+        return self.mlp.output
 
     def feature_names(self) -> list[str]:
         names = []
@@ -242,13 +252,13 @@ class NeuralBarrier(nn.Module, Barrier):
         autograd); it is differentiable in theta.
         """
         z, jac = features_and_jacobian_torch(x, self.center, self.scale, self.periodic)
-        return mlp_and_jacobian_torch(z, jac, list(self.mlp.layers), self.activation)
+        return mlp_and_jacobian_torch(z, jac, list(self.mlp.layers), self.activation, self.output)
 
     def network_casadi(self, x=None, weights=None):
         """MLP_theta(x~) as a CasADi expression of the state symbol (or of ``x``); ``weights`` may be symbolic."""
         x = self.system.x if x is None else x
         z = features_casadi(x, self.center.detach().numpy(), self.scale.detach().numpy(), self.periodic)
-        return mlp_casadi(z, self.weights() if weights is None else weights, self.activation)
+        return mlp_casadi(z, self.weights() if weights is None else weights, self.activation, self.output)
 
     def casadi_expression(self, x=None):
         """h_theta = h - MLP^2 as a scalar CasADi expression of the state symbol (or of ``x``)."""
@@ -322,7 +332,7 @@ class NeuralBarrier(nn.Module, Barrier):
 
     def network_form(self) -> NetworkForm:
         return NetworkForm(self.weights(), self.activation, self.center.detach().numpy().copy(),
-                           self.scale.detach().numpy().copy(), self.periodic)
+                           self.scale.detach().numpy().copy(), self.periodic, self.output)
 
     def network_bounds(self, lo: np.ndarray, hi: np.ndarray, order: int = 1) -> list[Interval]:
         """Enclosures of MLP(x~) (K,), and by order its gradient (K, n) and Hessian (K, n, n), over boxes."""
@@ -331,12 +341,12 @@ class NeuralBarrier(nn.Module, Barrier):
         form = self.network_form()
         feats = features_interval(lo, hi, form.center, form.scale, form.periodic, order)
         if order < CENTRED_ORDER or np.array_equal(lo, hi):  # at points the mean-value forms add nothing
-            return mlp_interval(feats, form.weights, form.activation, order)
+            return mlp_interval(feats, form.weights, form.activation, order, output=form.output)
         # From the second order on, each layer is also bounded by its mean-value form about the box centres.
         mid = np.minimum(np.maximum(0.5 * (lo + hi), lo), hi)
         centre = features_interval(mid, mid, form.center, form.scale, form.periodic, order)
         dx = Interval(down(lo - mid), up(hi - mid))
-        return mlp_interval(feats, form.weights, form.activation, order, centre, dx)
+        return mlp_interval(feats, form.weights, form.activation, order, centre, dx, output=form.output)
 
     def _system_bounds(self) -> SystemBounds:
         # Built on first use and kept: the system is frozen, so its programs never change.
@@ -413,7 +423,7 @@ class NeuralBarrier(nn.Module, Barrier):
         return self.system.h - self.network_casadi(self.system.x, layers) ** 2
 
     def structure_key(self) -> tuple:
-        return (self.system.fingerprint, float(self.alpha.gamma), "neural", self.activation, self.periodic,
+        return (self.system.fingerprint, float(self.alpha.gamma), "neural", self.activation, self.output, self.periodic,
                 tuple(self.parameter_shapes()), tuple(self.center.tolist()), tuple(self.scale.tolist()))
 
     def architecture(self) -> dict:
@@ -423,6 +433,7 @@ class NeuralBarrier(nn.Module, Barrier):
             "in_features": int(self.in_features),
             "hidden": list(self.hidden),
             "activation": self.activation,
+            "output": self.output,
         }
 
 

@@ -20,6 +20,7 @@ import torch
 
 from pcbf_verify.barrier import ACTIVATIONS, Alpha, Barrier, NeuralBarrier
 from pcbf_verify.errors import InputError
+from pcbf_verify.ops.network import OUTPUTS
 from pcbf_verify.polynomial import MAX_DEGREE, MAX_TERMS, FeatureMap, PolynomialBarrier
 from pcbf_verify.systems import ControlAffineSystem, get_system
 from pcbf_verify.untrusted import MAPPING_TYPES, SEQUENCE_TYPES, check_plain, fail, read_payload, show
@@ -29,6 +30,7 @@ FORMAT_VERSION = 1
 REQUIRED_KEYS = ("format", "version", "system", "architecture", "normalization", "alpha", "state_dict", "training", "history")
 SYSTEM_KEYS = ("ref", "params", "fingerprint")
 ARCHITECTURE_KEYS = ("features", "periodic", "in_features", "hidden", "activation")
+ARCHITECTURE_OPTIONAL = ("output",)  # absent in files written before it: the plain output layer
 NORMALIZATION_KEYS = ("center", "scale")
 ALPHA_KEYS = ("kind", "gamma")
 # A polynomial barrier (kind "polynomial", from pcbf-train --method sos): the same format tag and version,
@@ -81,6 +83,7 @@ def model_payload(barrier: NeuralBarrier, training: dict, history: dict, extra: 
             "in_features": barrier.in_features,
             "hidden": list(barrier.hidden),
             "activation": barrier.activation,
+            "output": barrier.output,
         },
         "normalization": {"center": barrier.center.tolist(), "scale": barrier.scale.tolist()},
         "alpha": barrier.alpha.to_dict(),
@@ -194,18 +197,19 @@ class LoadedModel:
         return self.payload.get("training", {})
 
 
-def _section(path, payload, name: str, keys: tuple[str, ...]) -> dict:
-    """payload[name] is a dict with exactly ``keys``."""
+def _section(path, payload, name: str, keys: tuple[str, ...], optional: tuple[str, ...] = ()) -> dict:
+    """payload[name] is a dict with exactly ``keys``, and any of ``optional``."""
     section = payload[name]
     if type(section) not in MAPPING_TYPES:
         fail(path, f"{name} must be a dict, not {show(section)}")
     missing = [k for k in keys if k not in section]
     if missing:
         fail(path, f"{name} is missing {', '.join(missing)} (it holds {', '.join(keys)})")
-    unknown = sorted(k for k in section if k not in keys)
+    unknown = sorted((k for k in section if k not in keys + optional), key=str)
     if unknown:
         shown = ", ".join(show(k) for k in unknown[:3]) + (", ..." if len(unknown) > 3 else "")
-        fail(path, f"{name} has unknown key(s) {shown} (format version {FORMAT_VERSION} defines {', '.join(keys)})")
+        fail(path, f"{name} has unknown key(s) {shown} (format version {FORMAT_VERSION} defines "
+              f"{', '.join(keys + optional)})")
     return section
 
 
@@ -285,7 +289,7 @@ def _same(a, b) -> bool:
 
 
 def _architecture(path, payload, built: ControlAffineSystem):
-    arch = _section(path, payload, "architecture", ARCHITECTURE_KEYS)
+    arch = _section(path, payload, "architecture", ARCHITECTURE_KEYS, ARCHITECTURE_OPTIONAL)
     hidden = arch["hidden"]
     if (
         type(hidden) is not list
@@ -308,7 +312,11 @@ def _architecture(path, payload, built: ControlAffineSystem):
     features = arch["features"]
     if type(features) is not list or len(features) != in_features or not all(type(f) is str for f in features):
         fail(path, f"architecture.features must be a list of {in_features} strings, not {show(features)}")
-    return hidden, activation, in_features, features
+    # "output" came later: a file without it has the plain output layer it was written with.
+    output = arch.get("output", "linear")
+    if type(output) is not str or output not in OUTPUTS:
+        fail(path, f"architecture.output must be one of {list(OUTPUTS)}, not {show(output)}")
+    return hidden, activation, output, in_features, features
 
 
 def _normalization(path, payload, built: ControlAffineSystem) -> tuple[list[float], list[float]]:
@@ -395,12 +403,12 @@ def validate_payload(path, payload: dict, system: ControlAffineSystem | str | No
         return _polynomial_model(path, payload, system)
     _check_keys(path, payload, REQUIRED_KEYS)
     built = _system(path, payload, system)
-    hidden, activation, in_features, features = _architecture(path, payload, built)
+    hidden, activation, output, in_features, features = _architecture(path, payload, built)
     center, scale = _normalization(path, payload, built)
     alpha_obj = _alpha(path, payload)
     weights = _state_dict(path, payload, hidden, in_features)
     try:
-        barrier = NeuralBarrier(built, hidden=tuple(hidden), activation=activation, alpha=alpha_obj)
+        barrier = NeuralBarrier(built, hidden=tuple(hidden), activation=activation, alpha=alpha_obj, output=output)
         barrier.mlp.load_state_dict(weights)
         barrier.center.copy_(torch.tensor(center, dtype=torch.float64))
         barrier.scale.copy_(torch.tensor(scale, dtype=torch.float64))

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import copy
 import functools
+import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -431,15 +432,20 @@ def _say_round(verbose: bool, record: RoundRecord) -> None:
 
 
 def scaled_copy(barrier, scale: float):
-    """Return a copy of ``barrier`` with the network's output times ``scale``: h - scale^2 MLP^2.
+    """Return a copy of ``barrier`` with a smaller network output for ``scale`` < 1: only the last layer changes.
 
-    For scale < 1 its set {h >= scale^2 MLP^2} contains C, and it is a barrier of the same
-    form (only the last layer changes), so the whole certification applies to it unchanged.
+    A plain output is multiplied by ``scale``: h - scale^2 MLP^2.  A softplus output softplus(y) becomes
+    softplus(y + ln scale): smaller everywhere (softplus increases), and where it is small (softplus(y) ~ e^y)
+    it is the same factor.  Either way the set contains C, and it is a barrier of the same form, so the whole
+    certification applies to it unchanged.
     """
     out = copy.deepcopy(barrier)
     with torch.no_grad():
-        out.mlp.layers[-1].weight.mul_(scale)
-        out.mlp.layers[-1].bias.mul_(scale)
+        if barrier.output == "softplus":
+            out.mlp.layers[-1].bias.add_(math.log(scale))
+        else:
+            out.mlp.layers[-1].weight.mul_(scale)
+            out.mlp.layers[-1].bias.mul_(scale)
     return out
 
 
@@ -515,7 +521,8 @@ def _restore(model, state: dict, system: ControlAffineSystem, config: TrainConfi
     saved = model.training
     # The network's shape comes from the file: a resumed run keeps the architecture it was trained with.
     config = replace(config, **{k: (tuple(saved[k]) if k == "hidden" else saved[k])
-                                for k in ("hidden", "activation", "gamma") if k in saved})
+                                for k in ("hidden", "activation", "gamma") if k in saved},
+                     output=model.barrier.output)
     trainer = Trainer(system, config, barrier=model.barrier)
     adapted = saved.get("adapted") if isinstance(saved.get("adapted"), dict) else {}
     for key in ("lr", "lambda_feas", "final_volume_weight"):  # what training had adapted when the file was written

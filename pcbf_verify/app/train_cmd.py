@@ -141,6 +141,8 @@ def build_parser():
                    help=f"samples of S per step (at most {MAX_TRAIN_SAMPLES})")
     p.add_argument("--hidden", type=_hidden, default=d.hidden)
     p.add_argument("--activation", choices=["tanh", "softplus", "silu"], default=d.activation)
+    p.add_argument("--output-layer", choices=["linear", "softplus"], default=d.output,
+                   help="the network's output layer: linear (plain, the default) or softplus (MLP > 0 everywhere)")
     p.add_argument("--gamma", type=_gamma, default=d.gamma,
                    help="alpha(s) = gamma s; 'rate': the system's rate of h, at least 1 (see docs/training.md)")
     p.add_argument("--margin", type=_finite_float, default=d.margin, help="training margin of the condition")
@@ -260,6 +262,7 @@ def _config_from_args(args):
             samples=args.samples,
             hidden=args.hidden,
             activation=args.activation,
+            output=args.output_layer,
             gamma=args.gamma,
             margin=args.margin,
             lr=args.lr,

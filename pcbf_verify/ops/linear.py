@@ -29,8 +29,8 @@ from pcbf_verify.interval import Interval, cos, div, idot, intersect, inv, linea
 from pcbf_verify.interval import add as iadd
 from pcbf_verify.interval import neg as ineg
 from pcbf_verify.interval import scale as iscale
-from pcbf_verify.ops.activations import chord_relaxation, get_activation
-from pcbf_verify.ops.network import features_interval
+from pcbf_verify.ops.activations import chord_relaxation
+from pcbf_verify.ops.network import features_interval, layer_plan
 
 _U = 2.0**-53
 _EPS = 2.0**-52
@@ -348,17 +348,18 @@ def _broadcast_iv(iv: Interval, shape: tuple) -> Interval:
     return Interval(np.broadcast_to(iv.lo, shape), np.broadcast_to(iv.hi, shape))
 
 
-def network_forms(zf: Form, Jf: Form, z_iv: Interval, J_iv: Interval, weights, activation: str, rad: np.ndarray):
+def network_forms(zf: Form, Jf: Form, z_iv: Interval, J_iv: Interval, weights, activation: str, rad: np.ndarray,
+                  output: str = "linear"):
     """Forms and ranges of N (K,) and of its gradient J_N (K, n), layer by layer (forward mode)."""
-    act = get_activation(activation)
+    hidden, last = layer_plan(weights, activation, output)
+    for W, b, act in hidden:
 
-    def value(Y):
-        return act.interval(Y, 1)[0:2]
+        def value(Y, act=act):
+            return act.interval(Y, 1)[0:2]
 
-    def slope(Y):
-        return act.interval(Y, 2)[1:3]
+        def slope(Y, act=act):
+            return act.interval(Y, 2)[1:3]
 
-    for W, b in weights[:-1]:
         Yf = affine(zf, W, b, rad)
         Y = tighten(Yf, linear(z_iv, W, b), rad)
         JYf = affine(Jf, W, None, rad)
@@ -372,7 +373,7 @@ def network_forms(zf: Form, Jf: Form, z_iv: Interval, J_iv: Interval, weights, a
         Db = _broadcast_iv(Interval(D.lo[:, None, :], D.hi[:, None, :]), shape)
         Jf = product(Df.expand(0).broadcast(shape[1:]), JYf, Db, JY, rad)
         J_iv = tighten(Jf, mul(Db, JY), rad)
-    W, b = weights[-1]
+    W, b = last
     Nf = affine(zf, W, b, rad)[..., 0]
     N = tighten(Nf, linear(z_iv, W, b)[:, 0], rad)
     JNf = affine(Jf, W, None, rad)[..., 0]
@@ -448,7 +449,7 @@ def barrier_linear_bounds(lo, hi, form, sys_box: dict, sys_mid: dict, gamma: flo
     of h, grad h and F from the system's graph; per element the narrower of them and the mean-value form is used."""
     zf, Jf, z_iv, J_iv, rad = features_forms(lo, hi, form.center, form.scale, form.periodic)
     K, n = rad.shape
-    Nf, N, JNf, JN = network_forms(zf, Jf, z_iv, J_iv, form.weights, form.activation, rad)
+    Nf, N, JNf, JN = network_forms(zf, Jf, z_iv, J_iv, form.weights, form.activation, rad, form.output)
     h_iv, gh_iv, F_iv = sys_box["h"], sys_box["grad_h"], sys_box["F"]
     if sys_forms is not None and "hess_h" in sys_forms and "hess_h" in sys_box:
         sys_box = {**sys_box, "hess_h": intersect(sys_box["hess_h"], sys_forms["hess_h"]),

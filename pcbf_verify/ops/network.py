@@ -2,9 +2,12 @@
 
 The network reads x~: ``(x_i - c_i) / s_i`` for an ordinary state and ``sin x_i, cos x_i``
 for a periodic one; then ``z <- sigma(W z + b)`` per hidden layer and a scalar output
-layer.  Torch (values and the forward-mode Jacobian), CasADi and interval forms below
-are the only places that spell this out; ``NeuralBarrier``, the export, the filters,
-the fast evaluator and the prover all call them.
+layer, plain (``output="linear"``) or through softplus (``output="softplus"``: MLP > 0
+everywhere, so MLP^2 has no zero set inside X; docs/training.md, "A positive output layer").
+Torch (values and the forward-mode Jacobian), CasADi, interval and linear-bound forms
+(pcbf_verify.ops.linear) are the only places that spell this out; ``NeuralBarrier``, the
+export, the filters and the prover call them, and the fast evaluator (certify.evaluator)
+is tested against them.
 """
 
 from __future__ import annotations
@@ -19,6 +22,30 @@ import torch
 from pcbf_verify.interval import Interval, cos, div, intersect, inv, isum, linear, mul, sin, sub
 from pcbf_verify.interval import add as iadd
 from pcbf_verify.ops.activations import get_activation
+
+OUTPUTS = ("linear", "softplus")  # the output layer: plain, or softplus(W z + b)
+
+
+def output_activation(output: str):
+    """The output layer's activation (None for a plain one); ValueError for an unknown name."""
+    if output not in OUTPUTS:
+        raise ValueError(f"the network's output must be one of {OUTPUTS}, not {output!r}")
+    return None if output == "linear" else get_activation(output)
+
+
+def layer_plan(weights: list, activation: str, output: str) -> tuple[list, tuple]:
+    """(hidden layers as (W, b, activation), the plain last layer (W, b)) for the matrix forms.
+
+    A softplus output is one more hidden layer of width 1 followed by the identity 1 x + 0, which every form
+    evaluates exactly (a product by 1 and a sum with 0 are exact in floating point, and so in intervals).
+    """
+    act = get_activation(activation)
+    hidden = [(W, b, act) for W, b in weights[:-1]]
+    out = output_activation(output)
+    if out is None:
+        return hidden, tuple(weights[-1])
+    W, b = weights[-1]
+    return hidden + [(W, b, out)], (np.ones((1, 1)), np.zeros(1))
 
 
 def feature_count(periodic: tuple[bool, ...]) -> int:
@@ -56,19 +83,20 @@ def features_and_jacobian_torch(x: torch.Tensor, center, scale, periodic) -> tup
     return torch.stack(cols, dim=1), torch.stack(jac, dim=1)
 
 
-def mlp_torch(z: torch.Tensor, layers, activation: str) -> torch.Tensor:
+def mlp_torch(z: torch.Tensor, layers, activation: str, output: str = "linear") -> torch.Tensor:
     """Scalar output (N,) of layers [nn.Linear or (W, b)] at inputs z (N, d)."""
-    act = get_activation(activation)
+    act, out = get_activation(activation), output_activation(output)
     for k, layer in enumerate(layers):
         z = layer(z) if callable(layer) else z @ layer[0].T + layer[1]
         if k < len(layers) - 1:
             z = act.torch(z)
-    return z.squeeze(-1)
+    z = z.squeeze(-1)
+    return z if out is None else out.torch(z)
 
 
-def mlp_and_jacobian_torch(z: torch.Tensor, jac: torch.Tensor, layers, activation: str):
+def mlp_and_jacobian_torch(z: torch.Tensor, jac: torch.Tensor, layers, activation: str, output: str = "linear"):
     """Scalar output (N,) and its Jacobian (N, n) from inputs z (N, d) with dz/dx (N, d, n), forward mode."""
-    act = get_activation(activation)
+    act, out = get_activation(activation), output_activation(output)
     for layer in layers[:-1]:
         pre = layer(z)
         jac = torch.einsum("oi,nik->nok", layer.weight, jac)
@@ -76,7 +104,11 @@ def mlp_and_jacobian_torch(z: torch.Tensor, jac: torch.Tensor, layers, activatio
         jac = act.torch_derivative(pre, z)[:, :, None] * jac
     last = layers[-1]
     y = last(z).squeeze(-1)
-    return y, torch.einsum("oi,nik->nok", last.weight, jac)[:, 0, :]
+    jy = torch.einsum("oi,nik->nok", last.weight, jac)[:, 0, :]
+    if out is None:
+        return y, jy
+    value = out.torch(y)
+    return value, out.torch_derivative(y, value)[:, None] * jy
 
 
 # ---------------------------------------------------------------- CasADi
@@ -101,16 +133,16 @@ def features_casadi(x, center: np.ndarray, scale: np.ndarray, periodic) -> ca.SX
     return ca.vertcat(*cols)
 
 
-def mlp_casadi(z, weights: list[tuple], activation: str):
-    """The scalar output for weights [(W, b)] (float arrays or SX), no activation after the last layer."""
-    act = get_activation(activation)
+def mlp_casadi(z, weights: list[tuple], activation: str, output: str = "linear"):
+    """The scalar output for weights [(W, b)] (float arrays or SX), the output activation after the last layer."""
+    act, out = get_activation(activation), output_activation(output)
     for k, (W, b) in enumerate(weights):
         W = ca.DM(W) if isinstance(W, np.ndarray) else W
         b = ca.DM(np.asarray(b).reshape(-1, 1)) if isinstance(b, np.ndarray) else b
         z = ca.mtimes(W, z) + b
         if k < len(weights) - 1:
             z = act.casadi(z)
-    return z
+    return z if out is None else out.casadi(z)
 
 
 # ---------------------------------------------------------------- intervals
@@ -345,7 +377,7 @@ def _centred(box: list[Interval], centre: list[Interval], dx: Interval, order: i
 
 def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
                  centre: list[Interval] | None = None, dx: Interval | None = None,
-                 compact: bool | None = None) -> list[Interval]:
+                 compact: bool | None = None, output: str = "linear") -> list[Interval]:
     """Enclosures of the output (K,), and by order its gradient (K, n), Hessian (K, n, n) and third derivatives
     (K, n, n, n), layer by layer.
 
@@ -353,7 +385,7 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
     centres) and ``dx`` (the box minus its centre, (K, n)), every layer's enclosures are intersected with
     their mean-value forms (``_centred``), which keeps them tight on small boxes.
     """
-    act = get_activation(activation)
+    hidden, (W, b) = layer_plan(weights, activation, output)
     box = list(feats[:order + 1])
     mid = list(centre[:order + 1]) if centre is not None else None
     # The second-order form's case, order 3: H and T at their sorted indices (see _compact); the same floats as
@@ -363,16 +395,15 @@ def mlp_interval(feats: list[Interval], weights, activation: str, order: int,
         n = box[1].lo.shape[1]
         box = _compact(box)
         mid = _compact(mid) if mid is not None else None
-    for W, b in weights[:-1]:
-        pre = _layer(W, b, box, order)
+    for Wk, bk, act in hidden:
+        pre = _layer(Wk, bk, box, order)
         if mid is not None:
-            pre_mid = _layer(W, b, mid, order)
+            pre_mid = _layer(Wk, bk, mid, order)
             pre = _centred(pre, pre_mid, dx, order, compact)
             mid = _activate(act, pre_mid, order, compact)
         box = _activate(act, pre, order, compact)
         if mid is not None:
             box = _centred(box, mid, dx, order, compact)
-    W, b = weights[-1]
     out = _layer(W, b, box, order)
     if mid is not None:
         out = _centred(out, _layer(W, b, mid, order), dx, order, compact)

@@ -9,6 +9,7 @@ from certify.results import CheckResult, Counterexample
 from learner.train import TrainConfig
 from pcbf_verify import get_system, load_model
 from pcbf_verify.app.loop import LoopConfig, run_loop
+from pcbf_verify.barrier import NeuralBarrier
 
 SMALL = dict(iterations=300, init_iterations=60, final_iterations=40, samples=512, pool_size=20_000, hidden=(16, 16))
 FAST_LOOP = dict(fast_grid=120, starts=4, proof_max_seconds=5.0, finetune_iterations=60)
@@ -155,6 +156,24 @@ def test_scaled_copy_contains_c_and_keeps_the_original():
     for a, b in zip(before, _weights(barrier)):
         assert torch.equal(a, b)
     assert system.name == barrier.system.name
+
+
+def test_scaled_copy_of_a_softplus_output_is_smaller_everywhere():
+    """A softplus output is scaled through its bias (softplus(y + ln s)): smaller at every state, so the set
+    contains C, and where the output is small it is s times the output."""
+    system = get_system("double_integrator")
+    torch.manual_seed(2)
+    barrier = NeuralBarrier(system, hidden=(16, 16), output="softplus")
+    with torch.no_grad():
+        barrier.mlp.layers[-1].bias.fill_(-8.0)  # softplus ~ e^y there
+    x = system.sample_box(np.random.default_rng(3), 2000)
+    net0 = barrier.network(torch.as_tensor(x)).detach().numpy()
+    scaled = pipeline.scaled_copy(barrier, 0.9)
+    net1 = scaled.network(torch.as_tensor(x)).detach().numpy()
+    assert np.all(net1 < net0) and np.all(net1 > 0)
+    np.testing.assert_allclose(net1, 0.9 * net0, rtol=1e-3)
+    assert np.all(scaled.h(x) >= barrier.h(x))
+    assert scaled.output == "softplus"
 
 
 def _fake_checks(outcomes, seen):

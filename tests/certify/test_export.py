@@ -38,9 +38,9 @@ def _torch_truth(barrier: NeuralBarrier, x: np.ndarray) -> tuple[np.ndarray, np.
     return h_theta, grad, cv
 
 
-def _random_barrier(system, activation: str, seed: int, hidden=(16, 16)) -> NeuralBarrier:
+def _random_barrier(system, activation: str, seed: int, hidden=(16, 16), output: str = "linear") -> NeuralBarrier:
     torch.manual_seed(seed)
-    barrier = NeuralBarrier(system, hidden=hidden, activation=activation)
+    barrier = NeuralBarrier(system, hidden=hidden, activation=activation, output=output)
     with torch.no_grad():  # larger weights than the default init, so the network is far from linear
         for layer in barrier.mlp.layers:
             layer.weight.mul_(2.0)
@@ -91,12 +91,17 @@ def test_periodic_features_are_sin_cos():
     assert np.abs(a - ref).max() < TOL
 
 
+@pytest.mark.parametrize("output", ["linear", "softplus"])
 @pytest.mark.parametrize("activation", ["tanh", "softplus", "silu"])
-def test_parametric_export_takes_new_weights(activation):
+def test_parametric_export_takes_new_weights(activation, output):
+    """IPOPT's parametric export (weights as parameters, one solver per structure) is torch's function, and the
+    output layer is part of the structure: a solver built for one is never reused for the other."""
     system = get_system("double_integrator")
-    b1 = _random_barrier(system, activation, seed=5)
-    b2 = _random_barrier(system, activation, seed=6)
+    b1 = _random_barrier(system, activation, seed=5, output=output)
+    b2 = _random_barrier(system, activation, seed=6, output=output)
     assert structure_key(b1) == structure_key(b2)
+    other = _random_barrier(system, activation, seed=5, output="softplus" if output == "linear" else "linear")
+    assert structure_key(other) != structure_key(b1)
     ex = barrier_expressions(b1, parametric=True)
     fn = ex.function()
     x = system.sample_box(np.random.default_rng(3), 25)

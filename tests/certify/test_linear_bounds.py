@@ -35,9 +35,10 @@ def _tol(v: np.ndarray) -> np.ndarray:
     return 1e-10 * (1.0 + np.abs(v))
 
 
-def _barrier(system, activation: str, hidden: tuple, weight_scale: float, seed: int) -> NeuralBarrier:
+def _barrier(system, activation: str, hidden: tuple, weight_scale: float, seed: int,
+             output: str = "linear") -> NeuralBarrier:
     torch.manual_seed(seed)
-    barrier = NeuralBarrier(system, hidden=hidden, activation=activation)
+    barrier = NeuralBarrier(system, hidden=hidden, activation=activation, output=output)
     with torch.no_grad():
         for layer in barrier.mlp.layers:
             layer.weight.mul_(weight_scale)
@@ -79,10 +80,12 @@ def _check_contains(barrier, lo, hi, rng):
     weight_scale=st.sampled_from([1.0, 1.0, 3.0, 1e-6, 100.0]),
     log_width=st.floats(-4.0, 0.0),
     seed=st.integers(0, 2**16),
+    output=st.sampled_from(["linear", "softplus"]),
 )
-def test_linear_and_interval_bounds_contain_sampled_values(system, activation, hidden, weight_scale, log_width, seed):
+def test_linear_and_interval_bounds_contain_sampled_values(system, activation, hidden, weight_scale, log_width, seed,
+                                                           output):
     sys_ = SYSTEMS[system]
-    barrier = _barrier(sys_, activation, hidden, weight_scale, seed)
+    barrier = _barrier(sys_, activation, hidden, weight_scale, seed, output)
     rng = np.random.default_rng(seed)
     lo, hi = _boxes(sys_, rng, 24, log_width)
     lin, ivb = _check_contains(barrier, lo, hi, rng)

@@ -73,6 +73,22 @@ def test_round_trip_gives_identical_outputs(tmp_path, barrier):
     assert raw["format"] == FORMAT_TAG and raw["version"] == FORMAT_VERSION
 
 
+def test_softplus_output_round_trips_and_old_files_read_as_plain(tmp_path, payload):
+    """The output layer is part of the function: a softplus output survives save and load, and a file from before
+    the key existed (no "output") is read with the plain output layer it was written with."""
+    torch.manual_seed(1)
+    soft = NeuralBarrier(get_system("double_integrator"), hidden=(8,), output="softplus")
+    save_model(tmp_path / "soft.pt", soft, TRAINING, HISTORY)
+    loaded = load_model(tmp_path / "soft.pt")
+    x = soft.system.sample_box(np.random.default_rng(1), 300)
+    assert loaded.barrier.output == "softplus"
+    np.testing.assert_array_equal(loaded.h(x), soft.h(x))
+    assert np.all(soft.network(torch.as_tensor(x)).detach().numpy() > 0)
+    del payload["architecture"]["output"]
+    old = load_model(write(tmp_path / "old.pt", payload))
+    assert old.barrier.output == "linear"
+
+
 def test_round_trip_with_system_parameters(tmp_path):
     system = get_system("pendulum_lqr", {"u_max": 2.5, "sharpness": 30.0})
     torch.manual_seed(1)
@@ -276,6 +292,9 @@ def test_non_tensor_weights_refused(tmp_path, payload):
     "section, key, value, pattern",
     [
         ("architecture", "activation", "relu", "architecture.activation"),
+        ("architecture", "output", "relu", "architecture.output"),
+        ("architecture", "output", 1, "architecture.output"),
+        ("architecture", "output", None, "architecture.output"),
         ("architecture", "periodic", [True, False], "periodic"),
         ("architecture", "in_features", 3, "in_features"),
         ("normalization", "center", [0.0], "normalization.center"),

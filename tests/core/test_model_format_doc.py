@@ -36,7 +36,7 @@ def h_theta_from_doc():
     return namespace["h_theta"]
 
 
-def strong_barrier(system, activation: str, hidden, seed: int) -> NeuralBarrier:
+def strong_barrier(system, activation: str, hidden, seed: int, output: str = "linear") -> NeuralBarrier:
     """A barrier with weights large enough that the network term and large softplus inputs matter."""
     torch.manual_seed(seed)
     barrier = NeuralBarrier(system, hidden=hidden, activation=activation)
@@ -46,14 +46,27 @@ def strong_barrier(system, activation: str, hidden, seed: int) -> NeuralBarrier:
             layer.bias.add_(torch.randn_like(layer.bias) * 4.0)
         # Two units always beyond 20, where PyTorch's softplus switches to the identity.
         barrier.mlp.layers[0].bias[:2] = 25.0
-    return barrier
+    if output == "linear":
+        return barrier
+    # The same weights under a softplus output, the last layer mapped so that its values on X span about
+    # [-8, 12]: softplus is then neither 0 nor the identity there.
+    y = barrier.network(torch.as_tensor(system.sample_box(np.random.default_rng(seed), 2000))).detach()
+    out = NeuralBarrier(system, hidden=hidden, activation=activation, output="softplus")
+    out.load_state_dict(barrier.state_dict())
+    with torch.no_grad():
+        last = out.mlp.layers[-1]
+        k = 20.0 / float(y.max() - y.min() + 1e-12)
+        last.weight.mul_(k)
+        last.bias.copy_(last.bias * k - float(y.min()) * k - 8.0)
+    return out
 
 
+@pytest.mark.parametrize("output", ["linear", "softplus"])
 @pytest.mark.parametrize("activation", ["tanh", "softplus", "silu"])
 @pytest.mark.parametrize("name, hidden", [("double_integrator", (16, 16)), ("quadrotor", (32, 16, 8)), ("pendulum_lqr", (5,))])
-def test_doc_snippet_reproduces_barrier(tmp_path, h_theta_from_doc, name, hidden, activation):
+def test_doc_snippet_reproduces_barrier(tmp_path, h_theta_from_doc, name, hidden, activation, output):
     system = get_system(name)
-    barrier = strong_barrier(system, activation, hidden, seed=len(name))
+    barrier = strong_barrier(system, activation, hidden, seed=len(name), output=output)
     path = tmp_path / "model.pt"
     save_model(path, barrier, {"seed": 0}, {})
     model = torch.load(path, weights_only=True)  # exactly how the doc says to read it

@@ -129,10 +129,10 @@ def test_interval_form_encloses_the_function_on_wide_boxes(name):
     assert not misses, misses[:5]
 
 
-def _extreme_network(system, name: str, seed: int) -> NeuralBarrier:
+def _extreme_network(system, name: str, seed: int, output: str = "linear") -> NeuralBarrier:
     """A random network whose pre-activations reach |s| ~ 1e3 on X, with a small output so C is not empty."""
     torch.manual_seed(seed)
-    barrier = NeuralBarrier(system, hidden=(8, 8), activation=name)
+    barrier = NeuralBarrier(system, hidden=(8, 8), activation=name, output=output)
     with torch.no_grad():
         first = barrier.mlp.layers[0]
         first.weight.mul_(400.0)
@@ -143,12 +143,14 @@ def _extreme_network(system, name: str, seed: int) -> NeuralBarrier:
     return barrier
 
 
+@pytest.mark.parametrize("output", ["linear", "softplus"])
 @pytest.mark.parametrize("name", sorted(ACTIVATIONS))
-def test_the_network_is_one_function_in_every_place(name):
+def test_the_network_is_one_function_in_every_place(name, output):
     """torch (training and NeuralBarrier.evaluate), the fast evaluator (grid, statistical), the CasADi export (IPOPT),
-    the filters (compiled CasADi and batched torch) and the prover's enclosures agree on value and gradient."""
+    the filters (compiled CasADi and batched torch) and the prover's enclosures agree on value and gradient,
+    for the plain output layer and the softplus one."""
     system = get_system("double_integrator")
-    barrier = _extreme_network(system, name, seed=3)
+    barrier = _extreme_network(system, name, seed=3, output=output)
     rng = np.random.default_rng(5)
     x = system.lo + (system.hi - system.lo) * rng.random((60, system.n))
     ev = barrier.evaluate(x)
@@ -159,6 +161,7 @@ def test_the_network_is_one_function_in_every_place(name):
     (grad_auto,) = torch.autograd.grad(barrier.delta(xt).sum(), xt)
     grad_auto = sv["grad_h"].numpy() - grad_auto.numpy()
     fast = FastEvaluator(barrier).evaluate(x)
+    on_c = FastEvaluator(barrier).evaluate_on_c(x)  # the grid's and the statistical check's compacted path
     exp = evaluate_export(barrier, x)
     lie_small = LieEvaluator(barrier, small=100)(x)
     lie_batch = LieEvaluator(barrier, small=0)(x)
@@ -169,6 +172,11 @@ def test_the_network_is_one_function_in_every_place(name):
     for other in (grad_auto, fast["grad"], exp["grad"]):
         np.testing.assert_array_less(np.abs(other - grad_t.numpy()), gscale)
     np.testing.assert_allclose(fast["c_v"], ev["c_v"], rtol=1e-9, atol=1e-9)
+    h_pos = ev["h"] >= 0  # the compacted path leaves h_theta NaN where h < 0, and c NaN outside C
+    np.testing.assert_allclose(on_c["h_theta"][h_pos], ev["h_theta"][h_pos], rtol=1e-10, atol=1e-10)
+    in_c = ev["h_theta"] >= 0
+    assert in_c.any()
+    np.testing.assert_allclose(on_c["c"][in_c], ev["c"][in_c], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(exp["c_v"], ev["c_v"], rtol=1e-9, atol=1e-9)
     # Degenerate boxes: the enclosures contain the float values (which sit within rounding of the real ones).
     net = network_bounds(barrier, x, x, order=1)

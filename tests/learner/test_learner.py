@@ -162,6 +162,21 @@ def test_train_cli_bad_input_exit_2(argv, tmp_path, capsys, monkeypatch):
 def test_config_rejects_nonsense():
     with pytest.raises(ValueError):
         TrainConfig(method="magic")
+    for bad in ({"output": "relu"}, {"output_start": 0.0}, {"output_start": float("nan")}, {"output_start": 2.0}):
+        with pytest.raises(ValueError):
+            TrainConfig(**bad)
+
+
+def test_softplus_output_starts_small_and_positive_everywhere():
+    """The softplus output layer: MLP = softplus(...) starts at about output_start at every state, never 0."""
+    system = get_system("double_integrator")
+    barrier = make_barrier(system, TrainConfig(hidden=(16, 16), output="softplus", output_start=0.05))
+    assert barrier.output == "softplus"
+    x = system.sample_box(np.random.default_rng(4), 5000)
+    net = barrier.network(torch.as_tensor(x)).detach().numpy()
+    assert np.all(net > 0) and 0.02 < net.min() <= net.max() < 0.12
+    plain = make_barrier(system, TrainConfig(hidden=(16, 16)))  # the default: the plain layer, starting at 0
+    assert plain.output == "linear" and float(plain.mlp.layers[-1].bias.detach().abs().max()) == 0.0
     with pytest.raises(InputError):
         get_system("double_integrator", {"no_such_param": 1.0})
 
