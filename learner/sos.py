@@ -42,7 +42,7 @@ Every SDP answer holds only to the solver's tolerance: nothing here certifies an
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import casadi as ca
 import cvxpy as cp
@@ -118,6 +118,9 @@ class SOSData:
     equilibrium: np.ndarray  # in x
     safe_from: str  # "h" or "safe box"
     equilibrium_input: np.ndarray  # u_e with f(x_e) + g(x_e) u_e = 0, strictly inside U
+    # The system's required states: per box, (its faces {g >= 0}, the generators of its fixed coordinates), held
+    # by b >= REQUIRED_LEVEL there in every barrier step.
+    required: list = field(default_factory=list)
 
     @property
     def reduced(self) -> tuple:
@@ -138,6 +141,34 @@ def _face(fmap: FeatureMap, i: int, lo: float, hi: float) -> Poly | None:
     # 1 - ((x - mid) / half)^2 with x = center + scale z
     y = p_var(j, n, fmap.scale[i] / half, (fmap.center[i] - mid) / half)
     return p_add(p_const(1.0, n), p_mul(y, y), -1.0)
+
+
+REQUIRED_LEVEL = 1e-3  # b >= this on the required boxes (a tenth of the objective's cap: strict, and room to grow)
+# b - REQUIRED_LEVEL + t_k >= 0 on box k with a slack t_k >= 0 that the barrier step's objective charges this much per
+# unit: a hard constraint would make the first steps infeasible (the start's multipliers allow little growth), the
+# slack lets the alternation grow the set toward the boxes round by round.
+REQUIRED_PENALTY = 100.0
+
+
+def _required_sets(system: ControlAffineSystem, fmap: FeatureMap) -> list[tuple[list, list]]:
+    """Per required box: the faces of its free axes (g >= 0) and, for each fixed coordinate, the polynomials that
+    vanish there (z_j - value; for an angle s - sin a and c - cos a), as generators of an ideal."""
+    n = fmap.count
+    out = []
+    for lo, hi in zip(*system.required_boxes()):
+        faces, fixed = [], []
+        for i in range(system.n):
+            j = fmap.index(i)
+            if hi[i] > lo[i]:
+                face = _face(fmap, i, float(lo[i]), float(hi[i]))
+                if face is not None:
+                    faces.append(face)
+            elif fmap.trig[i]:
+                fixed += [p_var(j, n, 1.0, -np.sin(lo[i])), p_var(j + 1, n, 1.0, -np.cos(lo[i]))]
+            else:
+                fixed.append(p_var(j, n, fmap.scale[i], fmap.center[i] - lo[i]))
+        out.append((faces, fixed))
+    return out
 
 
 def sos_data(system: ControlAffineSystem, inset: float) -> SOSData:
@@ -179,7 +210,7 @@ def sos_data(system: ControlAffineSystem, inset: float) -> SOSData:
                 if p is not None]
         safe_from = "safe box"
     xe, ue = _equilibrium(system)
-    return SOSData(fmap, fields, region, safe, fmap.ideal(), xe, safe_from, ue)
+    return SOSData(fmap, fields, region, safe, fmap.ideal(), xe, safe_from, ue, _required_sets(system, fmap))
 
 
 def _equilibrium(system: ControlAffineSystem) -> tuple[np.ndarray, np.ndarray]:
@@ -322,10 +353,19 @@ def barrier_step(mult: dict, data: SOSData, deg: Degrees, gamma: float, objectiv
                              deg.condition, data.region, data.ideal)
     for s in data.safe:
         prog.in_quadratic_module(LinPoly.known(s) - b, even_up(max(deg.barrier, p_degree(s))), data.region, data.ideal)
+    slacks = []
+    for faces, fixed in data.required:  # the required states inside {b >= 0}: b - level + t_k >= 0 on each box
+        t_block, t = prog.scalar(nonneg=True)
+        slacks.append(t_block)
+        prog.in_quadratic_module(b - LinPoly.known(p_const(REQUIRED_LEVEL, nvar)) + t, even_up(deg.barrier),
+                                 data.region + faces, data.ideal + fixed)
     basis = monomials(nvar, deg.barrier, data.reduced)
     coef = prog.blocks[b_block]
     phi = _at(objective_z, basis)
-    values, figures = prog.solve(cp.Maximize(cp.sum(cp.minimum(phi @ coef, cap)) / len(phi)), solver)
+    objective = cp.sum(cp.minimum(phi @ coef, cap)) / len(phi)
+    if slacks:
+        objective = objective - REQUIRED_PENALTY * cp.sum(cp.hstack([prog.blocks[k][0] for k in slacks]))
+    values, figures = prog.solve(cp.Maximize(objective), solver)
     return b.value(values), figures
 
 
@@ -461,6 +501,17 @@ def set_size(b: Poly, grid_z: np.ndarray, rays: Rays, least: int) -> tuple[float
     return (grid if on_grid else ray), on_grid, grid, ray
 
 
+def _holds_required(system: ControlAffineSystem, data: SOSData, b: Poly) -> bool:
+    """Whether b >= 0 at 512 samples of the required boxes (their corners first); True without any.
+
+    A sampled check chooses the round; the certifier proves the boxes inside the set (check ``required``).
+    """
+    if not data.required:
+        return True
+    x = system.sample_required(np.random.default_rng(17), 512)
+    return bool(np.all(_value(b, data.fmap.numpy(x)) >= 0))
+
+
 def _start(system, data, deg, gamma, solver) -> tuple[Poly, dict, dict]:
     """b_0 = t (1 - V / rho) for the largest rho in a decreasing list whose multiplier step has eps > 0.
 
@@ -534,8 +585,12 @@ def synthesize(system: ControlAffineSystem, config: SOSConfig | None = None, say
             break
     if best is None and config.iterations > 0:
         raise SynthesisError(f"the SOS barrier step failed from the start on '{system.name}'")
-    # The surrogate objective can still rise while the set shrinks: the round with the largest set is the result.
+    # The surrogate objective can still rise while the set shrinks: the round with the largest set is the result,
+    # among the rounds whose set holds the system's required states (at their samples), if any does.
     best_round = int(np.argmax(history["fraction_of_S"])) + 1 if history["fraction_of_S"] else 0
+    holds = [_holds_required(system, data, b_k) for b_k in iterates[1:]]
+    if any(holds):
+        best_round = 1 + max((k for k in range(len(holds)) if holds[k]), key=lambda k: history["fraction_of_S"][k])
     barrier = _as_barrier(system, data.fmap, iterates[best_round], config.gamma)
     figures = {**sizes, "solver_seconds": solver_seconds, "seconds": time.perf_counter() - t0,
                "degree": deg.barrier, "multiplier_degree": deg.multiplier, "condition_degree": deg.condition,

@@ -6,7 +6,9 @@ checks (``loop.round_checks``: grid, NLP, interval proof, edge rule) and the con
 
 * a counterexample or an unfinished proof of the condition: the previous alternation round's barrier is tried
   (every round keeps the previous one feasible with a larger eps: smaller sets, more margin);
-* containment not proved: the safe box's inset doubles and the program is solved again.
+* containment not proved: the safe box's inset doubles and the program is solved again;
+* the system's required states not proved inside C (check ``required``): the try is not certified, as in the
+  neural loop (pcbf-certify calls such a barrier vacuous); the synthesis already holds them where it can.
 
 The model written is the certified try with the largest area of C, else the last one tried.
 """
@@ -18,6 +20,7 @@ from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 from certify.containment import prove_inside_safe_set
+from certify.required import prove_required
 from learner.sos import SOSConfig, SOSResult, synthesize
 from pcbf_verify.app.loop import LoopConfig, round_checks
 from pcbf_verify.checkpoint import save_model
@@ -41,6 +44,7 @@ class SOSTry:
     edge: str
     containment: str
     certified: bool
+    required: str = "not run"  # the required states inside C: passed / failed / inconclusive (none: not run)
 
 
 @dataclass
@@ -69,12 +73,17 @@ def check_try(barrier, loop: LoopConfig, seed: int, kernel) -> dict:
     inside = None
     if not found and proof is not None and proof.status == "passed" and edge is not None and edge.status == "passed":
         inside = prove_inside_safe_set(barrier, max_seconds=loop.proof_max_seconds, max_boxes=loop.proof_max_boxes)
+    required = None
+    if inside is not None and inside.status == "passed" and barrier.system.required:
+        required = prove_required(barrier)
     f = grid.figures
     return {"area_C": f.get("area_C"), "coverage": f.get("coverage"), "leak": f.get("leak"),
             "min_margin": f.get("min_margin"), "counterexamples": len(found),
             "proof": proof.status if proof is not None else "not run", "edge": edge.status if edge is not None else "not run",
             "containment": inside.status if inside is not None else "not run",
-            "certified": inside is not None and inside.status == "passed"}
+            "required": required.status if required is not None else "not run",
+            "certified": inside is not None and inside.status == "passed"
+            and (not barrier.system.required or (required is not None and required.status == "passed"))}
 
 
 def training_record(system: ControlAffineSystem, config: SOSConfig, synthesis: SOSResult, seconds: float,
@@ -110,7 +119,9 @@ def run_sos(system: ControlAffineSystem, config: SOSConfig, output: Path, rounds
         result.tries.append(attempt)
         if say is not None:
             say(f"sos check {r + 1}: round {k} of the synthesis, inset {config.inset:g}: proof {attempt.proof}, "
-                f"edge {attempt.edge}, containment {attempt.containment}, {attempt.counterexamples} counterexample(s)"
+                f"edge {attempt.edge}, containment {attempt.containment}"
+                + (f", required states {attempt.required}" if system.required else "")
+                + f", {attempt.counterexamples} counterexample(s)"
                 + (f", coverage {100 * attempt.coverage:.1f}%" if attempt.coverage is not None else ""))
         chosen = barrier
         if attempt.certified:

@@ -116,3 +116,19 @@ def test_the_sos_loop_proves_with_pcbf_certifys_budget_unless_told(tmp_path, mon
     assert seen == [(defaults.proof_max_boxes, defaults.proof_max_seconds), (777, defaults.proof_max_seconds),
                     (defaults.proof_max_boxes, 12.0)]
     assert defaults.proof_max_boxes > LoopConfig().proof_max_boxes
+
+
+def test_the_sos_loop_certifies_only_with_the_required_states_proved(tmp_path, capsys):
+    """A required box inside the kernel: certified, the check passed; one outside it ([1.5, 1.6], reachable by no
+    invariant set): not certified (exit 1), whatever the condition's proof says, as in the neural loop."""
+    held = tmp_path / "held.pt"
+    assert train_cmd.main(["tests.learner.test_sos:unstable_scalar_required", "--method", "sos", "--degree", "2",
+                           "--rounds", "1", "-o", str(held)]) == 0
+    assert "required states passed" in capsys.readouterr().out
+    assert torch.load(held, weights_only=True)["training"]["tries"][-1]["required"] == "passed"
+    out = tmp_path / "out.pt"
+    code = train_cmd.main(["tests.learner.test_sos:unstable_scalar_required", "--param", "lo=1.5", "--param", "hi=1.6",
+                           "--method", "sos", "--degree", "2", "--rounds", "1", "-o", str(out)])
+    assert code == 1
+    tries = torch.load(out, weights_only=True)["training"]["tries"]
+    assert not tries[-1]["certified"] and tries[-1]["required"] in ("failed", "not run")

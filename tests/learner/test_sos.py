@@ -36,6 +36,14 @@ def unstable_scalar() -> ControlAffineSystem:
     )
 
 
+def unstable_scalar_required(lo: float = 0.9, hi: float = 0.95) -> ControlAffineSystem:
+    """The unstable scalar with the required box [lo, hi] (inside the kernel [-1, 1] by default, not for lo > 1)."""
+    import dataclasses
+
+    return dataclasses.replace(unstable_scalar(), required=(((lo,), (hi,)),),
+                               reference="tests.learner.test_sos:unstable_scalar_required")
+
+
 def tanh_system() -> ControlAffineSystem:
     """A system whose drift is not polynomial (tanh)."""
     x = ca.SX.sym("x", 2)
@@ -171,3 +179,23 @@ def test_an_equilibrium_that_needs_an_input_outside_u_is_refused():
 
     system = get_system("planar_quadrotor")  # hovers at the centre of the room on half its thrust per rotor
     np.testing.assert_allclose(sos_data(system, 0.01).equilibrium_input, [system.params["mass"] * 9.81 / 2] * 2)
+
+
+def test_the_sos_synthesis_holds_the_required_states_and_the_prover_agrees():
+    """A required box near the kernel's edge ([0.9, 0.95] of the kernel [-1, 1]) ends inside {b >= 0}, proved by the
+    certifier's own check; a required box outside the kernel ([1.5, 1.6]) cannot be held by any barrier, and the
+    synthesis still ends (its set does not claim the box, and the check fails)."""
+    from certify.required import prove_required
+
+    held = unstable_scalar_required()
+    result = synthesize(held, SOSConfig(degree=2, iterations=30))
+    box = np.linspace(0.9, 0.95, 51)[:, None]
+    assert np.all(result.barrier.h(box) > 0)
+    assert prove_required(result.barrier).status == "passed"
+    assert prove(result.barrier, max_seconds=20.0).status == "passed"
+    lo, hi = _zero_set(result.barrier)
+    assert -1 - 1e-4 <= lo and hi <= 1 + 1e-4  # still inside the closed-form kernel
+    outside = unstable_scalar_required(1.5, 1.6)
+    result = synthesize(outside, SOSConfig(degree=2, iterations=30))
+    assert np.all(result.barrier.h(np.linspace(1.5, 1.6, 11)[:, None]) < 0)
+    assert prove_required(result.barrier).status == "failed"
