@@ -6,8 +6,9 @@ import math
 import numbers
 from dataclasses import asdict, dataclass, field
 
+from pcbf_verify.ops.network import OUTPUTS
+
 METHODS = ("pareto", "linear")
-OUTPUTS = ("linear", "softplus")  # pcbf_verify.ops.network.OUTPUTS (learner imports no network code for its config)
 SAMPLINGS = ("inside", "boundary")
 VOLUME_DOMAINS = ("S", "C")
 FEASIBILITY_PER = ("S", "C")

@@ -32,6 +32,7 @@ from pcbf_verify.app.progress import make_progress
 from pcbf_verify.app.sos_loop import run_sos
 from pcbf_verify.checkpoint import MAX_LAYERS, MAX_PARAMETERS, MAX_WIDTH, save_model
 from pcbf_verify.errors import InputError
+from pcbf_verify.ops.network import OUTPUTS
 from pcbf_verify.systems import CATALOG, get_system
 
 EPILOG = """\
@@ -141,7 +142,7 @@ def build_parser():
                    help=f"samples of S per step (at most {MAX_TRAIN_SAMPLES})")
     p.add_argument("--hidden", type=_hidden, default=d.hidden)
     p.add_argument("--activation", choices=["tanh", "softplus", "silu"], default=d.activation)
-    p.add_argument("--output-layer", choices=["linear", "softplus"], default=d.output,
+    p.add_argument("--output-layer", choices=list(OUTPUTS), default=d.output,
                    help="the network's output layer: linear (plain, the default) or softplus (MLP > 0 everywhere)")
     p.add_argument("--gamma", type=_gamma, default=d.gamma,
                    help="alpha(s) = gamma s; 'rate': the system's rate of h, at least 1 (see docs/training.md)")
