@@ -10,6 +10,8 @@ and ``AnalyticBarrier`` (a CasADi expression, for tests, filters and hand-writte
 
 from __future__ import annotations
 
+import copy
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from typing import ClassVar
@@ -325,6 +327,23 @@ class NeuralBarrier(nn.Module, Barrier):
             k: torch.as_tensor(v, dtype=torch.float64) for k, v in system_values.items()}
         h_theta, grad = self.h_and_grad(torch.as_tensor(x, dtype=torch.float64), sv)
         return h_theta.detach().numpy(), grad.detach().numpy()
+
+    def scaled_copy(self, scale: float) -> NeuralBarrier:
+        """A copy with a smaller network output for ``scale`` < 1: only the last layer changes.
+
+        A plain output is multiplied by ``scale``: h - scale^2 MLP^2.  A softplus output softplus(y) becomes
+        softplus(y + ln scale): smaller everywhere (softplus increases), and where it is small (softplus(y) ~ e^y)
+        it is the same factor.  Either way the set contains C, and it is a barrier of the same form, so the whole
+        certification applies to it unchanged (the loop's scale checks, pcbf_verify.app.loop).
+        """
+        out = copy.deepcopy(self)
+        with torch.no_grad():
+            if self.output == "softplus":
+                out.mlp.layers[-1].bias.add_(math.log(scale))
+            else:
+                out.mlp.layers[-1].weight.mul_(scale)
+                out.mlp.layers[-1].bias.mul_(scale)
+        return out
 
     def weights(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """Float64 (W, b) per layer, for exports."""

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import copy
 import functools
-import math
 import sys
 import time
 from dataclasses import asdict, dataclass, field, replace
@@ -431,24 +430,6 @@ def _say_round(verbose: bool, record: RoundRecord) -> None:
     )
 
 
-def scaled_copy(barrier, scale: float):
-    """Return a copy of ``barrier`` with a smaller network output for ``scale`` < 1: only the last layer changes.
-
-    A plain output is multiplied by ``scale``: h - scale^2 MLP^2.  A softplus output softplus(y) becomes
-    softplus(y + ln scale): smaller everywhere (softplus increases), and where it is small (softplus(y) ~ e^y)
-    it is the same factor.  Either way the set contains C, and it is a barrier of the same form, so the whole
-    certification applies to it unchanged.
-    """
-    out = copy.deepcopy(barrier)
-    with torch.no_grad():
-        if barrier.output == "softplus":
-            out.mlp.layers[-1].bias.add_(math.log(scale))
-        else:
-            out.mlp.layers[-1].weight.mul_(scale)
-            out.mlp.layers[-1].bias.mul_(scale)
-    return out
-
-
 def _grow_by_scaling(run: _LoopRun) -> None:
     """After a certificate, check the certified network with its output scaled by each of ``loop.grow_scales``.
 
@@ -475,7 +456,7 @@ def _grow_by_scaling(run: _LoopRun) -> None:
                 return
             t0 = time.perf_counter()
             index = len(run.records)
-            candidate = scaled_copy(base, scale)
+            candidate = base.scaled_copy(scale)
             record, certified, _, _ = _checked_round(run, candidate, budget, run.config.seed + index, index,
                                                      f"scale {total * scale:.6g}")
             record.seconds = time.perf_counter() - t0

@@ -4,7 +4,6 @@ import numpy as np
 import pytest
 import torch
 
-import pcbf_verify.app.loop as pipeline
 from certify.results import CheckResult, Counterexample
 from learner.train import TrainConfig
 from pcbf_verify import get_system, load_model
@@ -147,7 +146,7 @@ def test_scaled_copy_contains_c_and_keeps_the_original():
     P, V = np.meshgrid(g, g, indexing="ij")
     x = np.stack([P.ravel(), V.ravel()], 1)
     h0 = barrier.h(x)
-    scaled = pipeline.scaled_copy(barrier, 0.9)
+    scaled = barrier.scaled_copy(0.9)
     h1 = scaled.h(x)
     assert np.all(h1 >= h0 - 1e-12)
     assert np.count_nonzero(h1 >= 0) > np.count_nonzero(h0 >= 0)
@@ -168,7 +167,7 @@ def test_scaled_copy_of_a_softplus_output_is_smaller_everywhere():
         barrier.mlp.layers[-1].bias.fill_(-8.0)  # softplus ~ e^y there
     x = system.sample_box(np.random.default_rng(3), 2000)
     net0 = barrier.network(torch.as_tensor(x)).detach().numpy()
-    scaled = pipeline.scaled_copy(barrier, 0.9)
+    scaled = barrier.scaled_copy(0.9)
     net1 = scaled.network(torch.as_tensor(x)).detach().numpy()
     assert np.all(net1 < net0) and np.all(net1 > 0)
     np.testing.assert_allclose(net1, 0.9 * net0, rtol=1e-3)
