@@ -82,6 +82,25 @@ def test_loop_is_deterministic_and_resumes(tmp_path):
         assert torch.equal(wa, wc)
 
 
+def test_a_resumed_run_keeps_the_softplus_output_layer_of_its_file(tmp_path):
+    """The output layer, like the widths, comes from the file: a run resumed without --output-layer softplus goes on
+    with the softplus network it saved, step for step as the uninterrupted run."""
+    system = get_system("inverted_pendulum")
+    cfg = dict(iterations=120, init_iterations=30, final_iterations=20, samples=256, pool_size=5000, hidden=(8, 8))
+    loop = dict(fast_grid=60, starts=2, proof_max_seconds=2.0, finetune_iterations=20)
+    a = run_loop(system, TrainConfig(output="softplus", **cfg), LoopConfig(rounds=2, **loop), tmp_path / "a.pt",
+                 verbose=False)
+    b = run_loop(system, TrainConfig(output="softplus", **cfg), LoopConfig(rounds=1, **loop), tmp_path / "b.pt",
+                 verbose=False)
+    if a.certified or b.certified:
+        pytest.skip("certified too early to compare a resumed run")
+    resumed = run_loop(system, TrainConfig(**cfg), LoopConfig(rounds=1, **loop), tmp_path / "b.pt", resume=True,
+                       verbose=False)
+    assert resumed.barrier.output == "softplus" and load_model(tmp_path / "b.pt").barrier.output == "softplus"
+    for wa, wb in zip(_weights(a.barrier), _weights(resumed.barrier)):
+        assert torch.equal(wa, wb)
+
+
 def test_a_resumed_run_with_the_input_homotopy_goes_on_where_it_stopped(tmp_path):
     """With --input-homotopy > 1 the fine-tunes after a resume see U itself, as the uninterrupted run's do (the step
     counter and the homotopy factor are restored from training.adapted), and the history's steps go on."""
