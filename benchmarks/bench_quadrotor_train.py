@@ -26,6 +26,7 @@ from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.app.train_cmd import SEED_MAX
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.filters.flight import Flight
+from pcbf_verify.ops.network import OUTPUTS
 
 ROOT = Path(__file__).resolve().parent.parent
 
@@ -53,10 +54,12 @@ def quality(barrier, samples: int = 200_000, starts: int = 2000, seed: int = 1) 
             "gamma": float(barrier.alpha.gamma)}
 
 
-def run(gamma: str, folder: Path, seed: int) -> dict:
-    model = folder / f"quadrotor-gamma-{gamma}-seed{seed}.pt"
+def run(gamma: str, folder: Path, seed: int, output_layer: str | None = None) -> dict:
+    layer = f"-{output_layer}" if output_layer else ""
+    model = folder / f"quadrotor-gamma-{gamma}{layer}-seed{seed}.pt"
     command = [str(ROOT / ".venv" / "bin" / "pcbf-train"), "quadrotor", "--seed", str(seed), "-o", str(model), "--quiet"]
     command += [] if gamma == "default" else ["--gamma", gamma]
+    command += ["--output-layer", output_layer] if output_layer else []
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     proc = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
@@ -106,12 +109,14 @@ def main() -> None:
     p.add_argument("--seed", type=int_at_least(0, SEED_MAX), default=0)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     p.add_argument("--models", default="/tmp/pcbf-bench-quadrotor", help="folder for the model files (not committed)")
+    p.add_argument("--output-layer", choices=list(OUTPUTS), default=None,
+                   help="pass pcbf-train's --output-layer (default: not passed, pcbf-train's default)")
     args = p.parse_args()
     info = machine()
     folder = Path(args.models)
     folder.mkdir(parents=True, exist_ok=True)
     # Every training first: a child forked after quality() had grown this process would inherit its peak RSS.
-    rows = [run(g, folder, args.seed) for g in args.gammas]
+    rows = [run(g, folder, args.seed, args.output_layer) for g in args.gammas]
     rows = [r if "error" in r else {**r, **quality(load_model(Path(r.pop("model"))).barrier)} for r in rows]
     write_results(args.out, "quadrotor_train", info, rows, _markdown(info, rows))
 
