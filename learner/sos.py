@@ -501,15 +501,12 @@ def set_size(b: Poly, grid_z: np.ndarray, rays: Rays, least: int) -> tuple[float
     return (grid if on_grid else ray), on_grid, grid, ray
 
 
-def _holds_required(system: ControlAffineSystem, data: SOSData, b: Poly) -> bool:
-    """Whether b >= 0 at 512 samples of the required boxes (their corners first); True without any.
+def _required_points(system: ControlAffineSystem, data: SOSData) -> np.ndarray:
+    """512 samples of the required boxes (their corners first) in features, drawn once for every round's test.
 
-    A sampled check chooses the round; the certifier proves the boxes inside the set (check ``required``).
+    A sampled test chooses the round; the certifier proves the boxes inside the set (check ``required``).
     """
-    if not data.required:
-        return True
-    x = system.sample_required(np.random.default_rng(17), 512)
-    return bool(np.all(_value(b, data.fmap.numpy(x)) >= 0))
+    return data.fmap.numpy(system.sample_required(np.random.default_rng(17), 512))
 
 
 def _start(system, data, deg, gamma, solver) -> tuple[Poly, dict, dict]:
@@ -588,8 +585,10 @@ def synthesize(system: ControlAffineSystem, config: SOSConfig | None = None, say
     # The surrogate objective can still rise while the set shrinks: the round with the largest set is the result,
     # among the rounds whose set holds the system's required states (at their samples), if any does.
     best_round = int(np.argmax(history["fraction_of_S"])) + 1 if history["fraction_of_S"] else 0
-    holds = [_holds_required(system, data, b_k) for b_k in iterates[1:]]
-    if any(holds):
+    if data.required:
+        points_req = _required_points(system, data)
+        holds = [bool(np.all(_value(b_k, points_req) >= 0)) for b_k in iterates[1:]]
+    if data.required and any(holds):
         best_round = 1 + max((k for k in range(len(holds)) if holds[k]), key=lambda k: history["fraction_of_S"][k])
     barrier = _as_barrier(system, data.fmap, iterates[best_round], config.gamma)
     figures = {**sizes, "solver_seconds": solver_seconds, "seconds": time.perf_counter() - t0,
