@@ -36,9 +36,17 @@ Hessian of the network), so for one input the tightened feasible set is a
 union of intervals computed in closed form and the filter projects u_ref onto
 it exactly; for several inputs a short sequence of QPs linearizes the
 quadratic term and the result is re-checked exactly (``method="qp"`` takes that
-path for one input too: the closed form is its oracle).  When no input meets both
-constraints the input maximizing the smaller of the two is applied
-(``mode="infeasible"``; for one input over all of U, else over U's vertices).
+path for one input too: the closed form is its oracle).  Where those fail, the
+convex-concave procedure: psi's convex part replaced by its tangent, a concave
+lower bound that is exact at the iterate, so every iterate meets psi for real;
+from the best of U's vertices, its centre and fixed interior points it first raises
+min(c_u, psi) over U (Clarabel, a second-order cone), then, once that is >= margin,
+moves toward u_ref while staying feasible (a local solution: psi is indefinite).
+The linearization over-estimates psi where it curves down, so the sequential QPs
+stop on infeasible tangent points where feasible inputs exist (the quadrotor's
+flight: 12 of 20 first failures).  When no input meets both constraints the input
+maximizing the smaller of the two is applied (``mode="infeasible"``; for one input
+over all of U, else the convex-concave ascent's point, never worse than U's best vertex).
 """
 
 from __future__ import annotations
@@ -87,6 +95,10 @@ class CBFQP:
             raise FilterInputError(f"the closed form needs one input; {self.system.name} has {m}")
         self.method = ("closed_form" if m == 1 else "qp") if method == "auto" else method
         self.vertices = self.system.inputs.vertices
+        # Where the sampled-data search starts when its sequential QPs fail: U's vertices, its centre and fixed
+        # random convex combinations of the vertices (the same for every state and run).
+        weights = np.random.default_rng(0).dirichlet(np.ones(len(self.vertices)), size=64)
+        self._starts = np.vstack([self.vertices, self.vertices.mean(axis=0), weights @ self.vertices])
         self.lie = LieEvaluator(barrier)
         if m == 1:
             self.interval = polytope_interval(self.system.inputs.A, self.system.inputs.b)
@@ -288,9 +300,86 @@ class CBFQP:
             if meets(sol):
                 return sol, "nominal"
             u = sol
-        scores = [min(a + lg @ v, self._psi(A2, B2, C2, v)) for v in self.vertices]
-        best = self.vertices[int(np.argmax(scores))]
-        return best, "fallback" if meets(best) else "infeasible"
+        # The linearization overestimates psi where it curves down and the iterates can cycle; the
+        # convex-concave rounds below keep psi's concave part exactly, so each iterate meets psi for real.
+        if not (np.isfinite(a) and np.isfinite(A2) and np.all(np.isfinite(lg)) and np.all(np.isfinite(B2))
+                and np.all(np.isfinite(C2))):  # the barrier's derivatives overflowed at this state: nothing to solve
+            return self.vertices[0], "infeasible"
+        piece = _ConcaveSplit(A2, B2, C2)
+        inputs = self.system.inputs
+        candidates = np.vstack([self._starts] + [p[None, :] for p in (u_ref, u) if inputs.contains(p[None, :])[0]])
+        scores = np.minimum(a + candidates @ lg, piece.values(candidates))
+        best = candidates[int(np.argmax(scores))]
+        if not meets(best):
+            best = self._most_feasible(a, lg, piece, best)
+        if not meets(best):
+            return best, "infeasible"
+        return self._nearest_feasible(a, lg, piece, best, u_ref, meets), "nominal"
+
+    def _ccp_solve(self, a: float, lg: np.ndarray, piece: "_ConcaveSplit", at: np.ndarray, u_ref: np.ndarray | None):
+        """One convex-concave round at ``at``: psi's convex part replaced by its tangent (a lower bound of psi).
+
+        ``u_ref`` None: maximize t subject to c_u >= t and the bound >= t (the most feasible input); else the nearest
+        input to u_ref with c_u >= 0 and the bound >= 0.  Return u or None.  Variables (u, t), Clarabel's form
+        A z + s = b: the non-negative rows, then a second-order cone ||L u||^2 <= w as (w + 1, w - 1, 2 L u).
+        """
+        m = self.system.m
+        inputs = self.system.inputs
+        free = u_ref is None
+        w0, wu = piece.tangent(at)  # the bound is w0 + wu u - ||L u||^2
+        t_col = np.array([[-1.0]]) if free else np.zeros((1, 1))  # the rows' - t (nothing when t is fixed at 0)
+        rows = [np.hstack([-lg[None, :], -t_col]), np.hstack([inputs.A, np.zeros((len(inputs.b), 1))])]
+        rhs = [np.array([a]), inputs.b]
+        L = piece.L
+        if len(L):
+            lin = np.hstack([-wu[None, :], -t_col])
+            rows += [lin, lin, np.hstack([-2.0 * L, np.zeros((len(L), 1))])]
+            rhs += [np.array([w0 + 1.0, w0 - 1.0]), np.zeros(len(L))]
+            cones = [clarabel.NonnegativeConeT(1 + len(inputs.b)), clarabel.SecondOrderConeT(2 + len(L))]
+        else:
+            rows.append(np.hstack([-wu[None, :], -t_col]))
+            rhs.append(np.array([w0]))
+            cones = [clarabel.NonnegativeConeT(2 + len(inputs.b))]
+        A = np.vstack(rows)
+        if free:  # maximize t, with a small pull toward ``at`` so the solution is unique
+            P = sparse.csc_matrix(np.diag([2e-6] * m + [0.0]))
+            q = np.concatenate([-2e-6 * at, [-1.0]])
+        else:  # t is not a variable: drop its column
+            A = A[:, :m]
+            P = sparse.csc_matrix(2.0 * np.eye(m))
+            q = -2.0 * np.asarray(u_ref, dtype=float)
+        sol = clarabel.DefaultSolver(P, q, sparse.csc_matrix(A), np.concatenate(rhs), cones, self._settings).solve()
+        if str(sol.status) not in ("Solved", "AlmostSolved"):
+            return None
+        return np.array(sol.x[:m], dtype=float)
+
+    def _most_feasible(self, a, lg, piece: "_ConcaveSplit", start: np.ndarray, rounds: int = 8) -> np.ndarray:
+        """Raise min(c_u, psi(u)) over U from ``start`` by convex-concave rounds (each one can only raise it)."""
+        best, score = start, min(a + lg @ start, piece.value(start))
+        for _ in range(rounds):
+            u = self._ccp_solve(a, lg, piece, best, None)
+            if u is None:
+                break
+            new = min(a + lg @ u, piece.value(u))
+            if new <= score + 1e-9 * (1 + abs(score)):
+                break
+            best, score = u, new
+            if score >= 0:
+                break
+        return best
+
+    def _nearest_feasible(self, a, lg, piece: "_ConcaveSplit", start: np.ndarray, u_ref, meets, rounds: int = 8):
+        """From a feasible ``start``, move toward u_ref by convex-concave rounds; every iterate stays feasible."""
+        best = start
+        for _ in range(rounds):
+            u = self._ccp_solve(a, lg, piece, best, u_ref)
+            if u is None or not meets(u):
+                break
+            moved = np.linalg.norm(u - best)
+            best = u
+            if moved <= 1e-7 * (1 + np.linalg.norm(u)):
+                break
+        return best
 
     def _call_sampled(self, x: np.ndarray, u_des: np.ndarray) -> FilterResult:
         """Filter a batch under the sampled-data constraint (see the module docstring)."""
@@ -382,3 +471,28 @@ class CBFQP:
                 prob.solve(solver=cp.CLARABEL)
                 out[i] = proj.value
         return out
+
+
+class _ConcaveSplit:
+    """psi(u) = A2 + B2 u + u' C u split as C = C+ + C- (eigenvalues' signs): u' C+ u is convex, u' C- u concave.
+
+    Its tangent at a point replaces the convex part by its tangent plane, a lower bound of psi that is exact there
+    and concave (w0 + wu u - ||L u||^2, L' L = -C-): the convex-concave procedure's step (Lipp and Boyd, 2016).
+    """
+
+    def __init__(self, A2: float, B2: np.ndarray, C2: np.ndarray):
+        self.A2, self.B2, self.C = float(A2), np.asarray(B2, dtype=float), 0.5 * (C2 + C2.T)
+        lam, V = np.linalg.eigh(self.C)
+        neg, pos = lam < 0, lam > 0
+        self.L = np.sqrt(-lam[neg])[:, None] * V[:, neg].T  # (k, m), k = the number of negative eigenvalues
+        self.Cp = (V[:, pos] * lam[pos]) @ V[:, pos].T
+
+    def value(self, u: np.ndarray) -> float:
+        return float(self.A2 + self.B2 @ u + u @ self.C @ u)
+
+    def values(self, U: np.ndarray) -> np.ndarray:
+        return self.A2 + U @ self.B2 + np.einsum("ni,ij,nj->n", U, self.C, U)
+
+    def tangent(self, at: np.ndarray) -> tuple[float, np.ndarray]:
+        """(w0, wu): the lower bound at ``at`` is w0 + wu u - ||L u||^2."""
+        return self.A2 - float(at @ self.Cp @ at), self.B2 + 2.0 * self.Cp @ at

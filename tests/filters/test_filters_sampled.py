@@ -194,3 +194,67 @@ def test_several_inputs_meet_the_tightened_constraint():
         rate = (c_u(rk4_step(quad, xi, ui, eps, 0.0)) - c_u(rk4_step(quad, xi, ui, -eps, 0.0))) / (2 * eps)
         c0 = c_u(xi)
         assert c0 >= -1e-6 and c0 + kappa * dt * rate >= -1e-5 * (1 + abs(rate)), (i, res.mode[i])
+
+
+@pytest.fixture(scope="module")
+def two_input_filter():
+    """A sampled-data CBF-QP over the planar quadrotor's two thrusts; the tests below pass it their own psi."""
+    import torch
+
+    torch.manual_seed(0)
+    quad = get_system("planar_quadrotor")
+    return CBFQP(NeuralBarrier(quad, hidden=(8,), activation="tanh"), dt=0.02)
+
+
+def test_a_concave_tightening_is_solved_exactly(two_input_filter):
+    """psi = r^2 - |u - u*|^2 (a disc inside U), c_u always met: the answer is u_ref projected onto the disc.
+
+    Linearizing psi at the iterate over-estimates it everywhere outside the disc, so the sequential QPs alone stop on
+    tangent lines where psi < 0, and no vertex of U is in the disc: only the convex-concave step finds the input.
+    """
+    f = two_input_filter
+    hi = f.system.inputs.hi
+    centre, r = 0.6 * hi, 0.05 * hi[0]
+    A2, B2, C2 = r**2 - centre @ centre, 2 * centre, -np.eye(2)
+    for u_ref in (np.zeros(2), hi.copy(), np.array([hi[0], 0.0]), centre + np.array([0.02, 0.0]) * hi[0]):
+        u, mode = f._solve_sampled(10.0, np.zeros(2), A2, B2, C2, u_ref)
+        d = u_ref - centre
+        expected = u_ref if np.linalg.norm(d) <= r else centre + r * d / np.linalg.norm(d)
+        assert mode == "nominal" and np.allclose(u, expected, atol=1e-6 * hi[0]), (u_ref, u, expected)
+
+
+def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter):
+    """Random indefinite psi and linear c_u over U = [0, mg]^2, against the best of a 401 x 401 grid of U.
+
+    Every accepted input meets both constraints exactly; where the grid holds an input meeting both with room, the
+    filter finds one (measured: in all 184 such cases; the sequential QPs and vertices alone missed 5; the search
+    is local, so the bound allows 1 %); where it reports none, its input is at
+    least as good for min(c_u, psi) as the best vertex (the old rule) and as every grid point but a few.
+    """
+    f = two_input_filter
+    lo, hi = f.system.inputs.lo, f.system.inputs.hi
+    axis = np.linspace(0.0, 1.0, 401)
+    G = np.stack(np.meshgrid(axis, axis), -1).reshape(-1, 2) * (hi - lo) + lo
+    rng = np.random.default_rng(7)
+    missed = feasible_cases = worse_than_grid = 0
+    for _ in range(300):
+        M = rng.normal(size=(2, 2))
+        C2 = (M + M.T) / 2 * rng.uniform(0.1, 2.0)
+        B2 = rng.normal(size=2) * 3
+        A2, a, lg = rng.normal() * 5, rng.normal() * 3, rng.normal(size=2)
+        u_ref = rng.uniform(lo, hi)
+        u, mode = f._solve_sampled(a, lg, A2, B2, C2, u_ref)
+        score = min(a + lg @ u, A2 + B2 @ u + u @ C2 @ u)
+        grid = np.minimum(a + G @ lg, A2 + G @ B2 + np.einsum("ni,ij,nj->n", G, C2, G))
+        assert f.system.inputs.contains(u[None, :], tol=1e-7)[0]
+        if mode != "infeasible":
+            assert score >= -1e-6 * (1 + abs(a) + abs(A2) + 25 * (np.abs(B2).sum() + np.abs(C2).sum()))
+        if grid.max() >= 1e-2:
+            feasible_cases += 1
+            missed += mode == "infeasible"
+        if mode == "infeasible":
+            vertex = max(min(a + lg @ v, A2 + B2 @ v + v @ C2 @ v) for v in f.vertices)
+            assert score >= vertex - 1e-9 * (1 + abs(vertex))
+            worse_than_grid += score < grid.max() - 1e-3 * (1 + abs(grid.max()))
+    assert feasible_cases > 100 and missed <= 0.01 * feasible_cases, (missed, feasible_cases)
+    assert worse_than_grid <= 6, worse_than_grid  # measured: 2 (best vertex and sequential QPs alone: 52)
