@@ -488,7 +488,7 @@ class _ConcaveSplit:
         self.Cp = (V[:, pos] * lam[pos]) @ V[:, pos].T
 
     def value(self, u: np.ndarray) -> float:
-        return float(self.A2 + self.B2 @ u + u @ self.C @ u)
+        return float(self.values(u[None, :])[0])
 
     def values(self, U: np.ndarray) -> np.ndarray:
         return self.A2 + U @ self.B2 + np.einsum("ni,ij,nj->n", U, self.C, U)
