@@ -51,6 +51,7 @@ over all of U, else the convex-concave ascent's point, never worse than U's best
 
 from __future__ import annotations
 
+import functools
 import time
 
 import casadi as ca
@@ -239,10 +240,6 @@ class CBFQP:
         w = self.hold_factor * self.dt
         return h, a, lg, a + w * p, lg + w * q, w * R
 
-    @staticmethod
-    def _psi(A2: float, B2: np.ndarray, C2: np.ndarray, u: np.ndarray) -> float:
-        return float(A2 + B2 @ u + u @ C2 @ u)
-
     def project_1d(self, a: float, b: float, A2: float, B2: float, C2: float, u_ref: float) -> tuple[float, bool]:
         """Return the point of {u in U : a + b u >= 0, A2 + B2 u + C2 u^2 >= 0} nearest u_ref and True, or the maximizer of the smaller constraint over U and False."""
         lo, hi = self.interval
@@ -279,22 +276,25 @@ class CBFQP:
 
     def _solve_sampled(self, a: float, lg: np.ndarray, A2: float, B2: np.ndarray, C2: np.ndarray,
                        u_ref: np.ndarray) -> tuple[np.ndarray, str]:
-        """Return the input for one state under the sampled-data constraint and its mode (nominal, fallback or infeasible)."""
+        """Return the input for one state under the sampled-data constraint and its mode (nominal or infeasible)."""
         if self.method == "closed_form":
             u, ok = self.project_1d(a, lg[0], A2, B2[0], C2[0, 0], u_ref[0])
             return np.array([u]), "nominal" if ok else "infeasible"
-        C2 = 0.5 * (C2 + C2.T)
+        if not (np.isfinite(a) and np.isfinite(A2) and np.all(np.isfinite(lg)) and np.all(np.isfinite(B2))
+                and np.all(np.isfinite(C2))):  # the barrier's derivatives overflowed at this state: nothing to solve
+            return self.vertices[0], "infeasible"
+        psi = _ConcaveSplit(A2, B2, C2)
 
         def meets(u):
-            scale = 1 + abs(a) + abs(A2) + float((np.abs(lg) + np.abs(B2)) @ np.abs(u)) + float(np.abs(u) @ np.abs(C2) @ np.abs(u))
+            scale = 1 + abs(a) + abs(A2) + float((np.abs(lg) + np.abs(B2)) @ np.abs(u)) + float(np.abs(u) @ np.abs(psi.C) @ np.abs(u))
             in_u = np.all(self.system.inputs.A @ u <= self.system.inputs.b + self.tol)
-            return bool(in_u and a + lg @ u >= -self.tol * scale and self._psi(A2, B2, C2, u) >= -self.tol * scale)
+            return bool(in_u and a + lg @ u >= -self.tol * scale and psi.value(u) >= -self.tol * scale)
 
         # Sequential QPs: the quadratic term linearized at the last iterate, re-checked exactly.
         u = u_ref
         for _ in range(6):
-            slope = B2 + 2 * C2 @ u
-            sol, _status = self._solve_clarabel([a, self._psi(A2, B2, C2, u) - slope @ u], np.vstack([lg, slope]), u_ref)
+            slope = B2 + 2 * psi.C @ u
+            sol, _status = self._solve_clarabel([a, psi.value(u) - slope @ u], np.vstack([lg, slope]), u_ref)
             if sol is None:
                 break
             if meets(sol):
@@ -302,19 +302,15 @@ class CBFQP:
             u = sol
         # The linearization overestimates psi where it curves down and the iterates can cycle; the
         # convex-concave rounds below keep psi's concave part exactly, so each iterate meets psi for real.
-        if not (np.isfinite(a) and np.isfinite(A2) and np.all(np.isfinite(lg)) and np.all(np.isfinite(B2))
-                and np.all(np.isfinite(C2))):  # the barrier's derivatives overflowed at this state: nothing to solve
-            return self.vertices[0], "infeasible"
-        piece = _ConcaveSplit(A2, B2, C2)
         inputs = self.system.inputs
         candidates = np.vstack([self._starts] + [p[None, :] for p in (u_ref, u) if inputs.contains(p[None, :])[0]])
-        scores = np.minimum(a + candidates @ lg, piece.values(candidates))
+        scores = np.minimum(a + candidates @ lg, psi.values(candidates))
         best = candidates[int(np.argmax(scores))]
         if not meets(best):
-            best = self._most_feasible(a, lg, piece, best)
+            best = self._most_feasible(a, lg, psi, best)
         if not meets(best):
             return best, "infeasible"
-        return self._nearest_feasible(a, lg, piece, best, u_ref, meets), "nominal"
+        return self._nearest_feasible(a, lg, psi, best, u_ref, meets), "nominal"
 
     def _ccp_solve(self, a: float, lg: np.ndarray, piece: "_ConcaveSplit", at: np.ndarray, u_ref: np.ndarray | None):
         """One convex-concave round at ``at``: psi's convex part replaced by its tangent (a lower bound of psi).
@@ -482,17 +478,25 @@ class _ConcaveSplit:
 
     def __init__(self, A2: float, B2: np.ndarray, C2: np.ndarray):
         self.A2, self.B2, self.C = float(A2), np.asarray(B2, dtype=float), 0.5 * (C2 + C2.T)
+
+    @functools.cached_property
+    def _split(self) -> tuple[np.ndarray, np.ndarray]:
+        """(L, C+): L' L = -C- (k rows, k the number of negative eigenvalues); computed only when a tangent is asked."""
         lam, V = np.linalg.eigh(self.C)
         neg, pos = lam < 0, lam > 0
-        self.L = np.sqrt(-lam[neg])[:, None] * V[:, neg].T  # (k, m), k = the number of negative eigenvalues
-        self.Cp = (V[:, pos] * lam[pos]) @ V[:, pos].T
+        return np.sqrt(-lam[neg])[:, None] * V[:, neg].T, (V[:, pos] * lam[pos]) @ V[:, pos].T
+
+    @property
+    def L(self) -> np.ndarray:
+        return self._split[0]
 
     def value(self, u: np.ndarray) -> float:
-        return float(self.values(u[None, :])[0])
+        return float(self.A2 + self.B2 @ u + u @ self.C @ u)
 
     def values(self, U: np.ndarray) -> np.ndarray:
         return self.A2 + U @ self.B2 + np.einsum("ni,ij,nj->n", U, self.C, U)
 
     def tangent(self, at: np.ndarray) -> tuple[float, np.ndarray]:
         """(w0, wu): the lower bound at ``at`` is w0 + wu u - ||L u||^2."""
-        return self.A2 - float(at @ self.Cp @ at), self.B2 + 2.0 * self.Cp @ at
+        Cp = self._split[1]
+        return self.A2 - float(at @ Cp @ at), self.B2 + 2.0 * Cp @ at
