@@ -283,36 +283,44 @@ class CBFQP:
         if not (np.isfinite(a) and np.isfinite(A2) and np.all(np.isfinite(lg)) and np.all(np.isfinite(B2))
                 and np.all(np.isfinite(C2))):  # the barrier's derivatives overflowed at this state: nothing to solve
             return self.vertices[0], "infeasible"
-        psi = _ConcaveSplit(A2, B2, C2)
-
-        def meets(u):
-            scale = 1 + abs(a) + abs(A2) + float((np.abs(lg) + np.abs(B2)) @ np.abs(u)) + float(np.abs(u) @ np.abs(psi.C) @ np.abs(u))
-            in_u = np.all(self.system.inputs.A @ u <= self.system.inputs.b + self.tol)
-            return bool(in_u and a + lg @ u >= -self.tol * scale and psi.value(u) >= -self.tol * scale)
-
-        # Sequential QPs: the quadratic term linearized at the last iterate, re-checked exactly.
-        u = u_ref
-        for _ in range(6):
-            slope = B2 + 2 * psi.C @ u
-            sol, _status = self._solve_clarabel([a, psi.value(u) - slope @ u], np.vstack([lg, slope]), u_ref)
-            if sol is None:
-                break
-            if meets(sol):
-                return sol, "nominal"
-            u = sol
+        psi = ConcaveSplit(A2, B2, C2)
+        u, met = self.sequential_qps(a, lg, psi, u_ref)
+        if met:
+            return u, "nominal"
         # The linearization overestimates psi where it curves down and the iterates can cycle; the
         # convex-concave rounds below keep psi's concave part exactly, so each iterate meets psi for real.
         inputs = self.system.inputs
         candidates = np.vstack([self._starts] + [p[None, :] for p in (u_ref, u) if inputs.contains(p[None, :])[0]])
         scores = np.minimum(a + candidates @ lg, psi.values(candidates))
         best = candidates[int(np.argmax(scores))]
-        if not meets(best):
+        if not self.meets_sampled(a, lg, psi, best):
             best = self._most_feasible(a, lg, psi, best)
-        if not meets(best):
+        if not self.meets_sampled(a, lg, psi, best):
             return best, "infeasible"
-        return self._nearest_feasible(a, lg, psi, best, u_ref, meets), "nominal"
+        return self._nearest_feasible(a, lg, psi, best, u_ref), "nominal"
 
-    def _ccp_solve(self, a: float, lg: np.ndarray, piece: "_ConcaveSplit", at: np.ndarray, u_ref: np.ndarray | None):
+    def meets_sampled(self, a: float, lg: np.ndarray, psi: "ConcaveSplit", u: np.ndarray) -> bool:
+        """Whether u is in U and meets c_u >= margin and psi(u) >= margin (a and psi carry the margin), to rounding."""
+        scale = 1 + abs(a) + abs(psi.A2) + float((np.abs(lg) + np.abs(psi.B2)) @ np.abs(u)) \
+            + float(np.abs(u) @ np.abs(psi.C) @ np.abs(u))
+        in_u = np.all(self.system.inputs.A @ u <= self.system.inputs.b + self.tol)
+        return bool(in_u and a + lg @ u >= -self.tol * scale and psi.value(u) >= -self.tol * scale)
+
+    def sequential_qps(self, a: float, lg: np.ndarray, psi: "ConcaveSplit", u_ref: np.ndarray):
+        """Up to 6 Clarabel QPs with psi linearized at the last iterate; return (u, True) once one meets both, else
+        (the last iterate, False)."""
+        u = u_ref
+        for _ in range(6):
+            slope = psi.B2 + 2 * psi.C @ u
+            sol, _status = self._solve_clarabel([a, psi.value(u) - slope @ u], np.vstack([lg, slope]), u_ref)
+            if sol is None:
+                break
+            if self.meets_sampled(a, lg, psi, sol):
+                return sol, True
+            u = sol
+        return u, False
+
+    def _ccp_solve(self, a: float, lg: np.ndarray, piece: "ConcaveSplit", at: np.ndarray, u_ref: np.ndarray | None):
         """One convex-concave round at ``at``: psi's convex part replaced by its tangent (a lower bound of psi).
 
         ``u_ref`` None: maximize t subject to c_u >= t and the bound >= t (the most feasible input); else the nearest
@@ -349,7 +357,7 @@ class CBFQP:
             return None
         return np.array(sol.x[:m], dtype=float)
 
-    def _most_feasible(self, a, lg, piece: "_ConcaveSplit", start: np.ndarray, rounds: int = 8) -> np.ndarray:
+    def _most_feasible(self, a, lg, piece: "ConcaveSplit", start: np.ndarray, rounds: int = 8) -> np.ndarray:
         """Raise min(c_u, psi(u)) over U from ``start`` by convex-concave rounds (each one can only raise it)."""
         best, score = start, min(a + lg @ start, piece.value(start))
         for _ in range(rounds):
@@ -364,12 +372,12 @@ class CBFQP:
                 break
         return best
 
-    def _nearest_feasible(self, a, lg, piece: "_ConcaveSplit", start: np.ndarray, u_ref, meets, rounds: int = 8):
+    def _nearest_feasible(self, a, lg, piece: "ConcaveSplit", start: np.ndarray, u_ref, rounds: int = 8):
         """From a feasible ``start``, move toward u_ref by convex-concave rounds; every iterate stays feasible."""
         best = start
         for _ in range(rounds):
             u = self._ccp_solve(a, lg, piece, best, u_ref)
-            if u is None or not meets(u):
+            if u is None or not self.meets_sampled(a, lg, piece, u):
                 break
             moved = np.linalg.norm(u - best)
             best = u
@@ -469,7 +477,7 @@ class CBFQP:
         return out
 
 
-class _ConcaveSplit:
+class ConcaveSplit:
     """psi(u) = A2 + B2 u + u' C u split as C = C+ + C- (eigenvalues' signs): u' C+ u is convex, u' C- u concave.
 
     Its tangent at a point replaces the convex part by its tangent plane, a lower bound of psi that is exact there
