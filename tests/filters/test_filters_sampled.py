@@ -17,6 +17,7 @@ from pcbf_verify.errors import InputError
 from pcbf_verify.filters import CBFQP, Unfiltered, lie_derivatives, lqr_backup, sample_in_set, simulate
 from pcbf_verify.filters.simulate import rk4_step
 from pcbf_verify.systems import get_system
+from pcbf_verify.systems.polytope import InputPolytope
 
 
 @pytest.fixture(scope="module")
@@ -196,14 +197,22 @@ def test_several_inputs_meet_the_tightened_constraint():
         assert c0 >= -1e-6 and c0 + kappa * dt * rate >= -1e-5 * (1 + abs(rate)), (i, res.mode[i])
 
 
-@pytest.fixture(scope="module")
-def two_input_filter():
-    """A sampled-data CBF-QP over the planar quadrotor's two thrusts; the tests below pass it their own psi."""
+def two_input_filter_over(inputs=None):
+    """A sampled-data CBF-QP over the planar quadrotor's two thrusts (or ``inputs``); the tests pass it their own psi."""
+    import dataclasses
+
     import torch
 
     torch.manual_seed(0)
     quad = get_system("planar_quadrotor")
+    if inputs is not None:
+        quad = dataclasses.replace(quad, inputs=inputs)
     return CBFQP(NeuralBarrier(quad, hidden=(8,), activation="tanh"), dt=0.02)
+
+
+@pytest.fixture(scope="module")
+def two_input_filter():
+    return two_input_filter_over()
 
 
 def test_a_concave_tightening_is_solved_exactly(two_input_filter):
@@ -223,18 +232,25 @@ def test_a_concave_tightening_is_solved_exactly(two_input_filter):
         assert mode == "nominal" and np.allclose(u, expected, atol=1e-6 * hi[0]), (u_ref, u, expected)
 
 
-def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter):
-    """Random indefinite psi and linear c_u over U = [0, mg]^2, against the best of a 401 x 401 grid of U.
+TRIANGLE = InputPolytope.from_halfspaces([[-1.0, 0.0], [0.0, -1.0], [1.0, 1.0]], [0.0, 0.0, 4.76766])
+
+
+@pytest.mark.parametrize("shape", ["box", "triangle"])
+def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter, shape):
+    """Random indefinite psi and linear c_u over U = [0, mg]^2 (or the triangle below its diagonal), against the best
+    of a 401 x 401 grid of U.
 
     Every accepted input meets both constraints exactly; where the grid holds an input meeting both with room, the
-    filter finds one (measured: in all 184 such cases; the sequential QPs and vertices alone missed 5; the search
+    filter finds one (measured: in all 184 such cases on the box, all 179 on the triangle; on the box the sequential
+    QPs and vertices alone missed 5; the search
     is local, so the bound allows 1 %); where it reports none, its input is at
     least as good for min(c_u, psi) as the best vertex (the old rule) and as every grid point but a few.
     """
-    f = two_input_filter
-    lo, hi = f.system.inputs.lo, f.system.inputs.hi
+    f = two_input_filter if shape == "box" else two_input_filter_over(TRIANGLE)
+    lo, hi = np.zeros(2), np.full(2, 4.76766)
     axis = np.linspace(0.0, 1.0, 401)
     G = np.stack(np.meshgrid(axis, axis), -1).reshape(-1, 2) * (hi - lo) + lo
+    G = G[f.system.inputs.contains(G)]
     rng = np.random.default_rng(7)
     missed = feasible_cases = worse_than_grid = 0
     for _ in range(300):
@@ -242,7 +258,7 @@ def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter):
         C2 = (M + M.T) / 2 * rng.uniform(0.1, 2.0)
         B2 = rng.normal(size=2) * 3
         A2, a, lg = rng.normal() * 5, rng.normal() * 3, rng.normal(size=2)
-        u_ref = rng.uniform(lo, hi)
+        u_ref = rng.uniform(lo, hi)  # for the triangle, half of them outside U
         u, mode = f._solve_sampled(a, lg, A2, B2, C2, u_ref)
         score = min(a + lg @ u, A2 + B2 @ u + u @ C2 @ u)
         grid = np.minimum(a + G @ lg, A2 + G @ B2 + np.einsum("ni,ij,nj->n", G, C2, G))
@@ -257,4 +273,4 @@ def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter):
             assert score >= vertex - 1e-9 * (1 + abs(vertex))
             worse_than_grid += score < grid.max() - 1e-3 * (1 + abs(grid.max()))
     assert feasible_cases > 100 and missed <= 0.01 * feasible_cases, (missed, feasible_cases)
-    assert worse_than_grid <= 6, worse_than_grid  # measured: 2 (best vertex and sequential QPs alone: 52)
+    assert worse_than_grid <= 6, worse_than_grid  # measured: 2 on the box, 1 on the triangle (the old rule on the box: 52)
