@@ -242,9 +242,8 @@ def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter, shape):
 
     Every accepted input meets both constraints exactly; where the grid holds an input meeting both with room, the
     filter finds one (measured: in all 184 such cases on the box, all 179 on the triangle; on the box the sequential
-    QPs and vertices alone missed 5; the search
-    is local, so the bound allows 1 %); where it reports none, its input is at
-    least as good for min(c_u, psi) as the best vertex (the old rule) and as every grid point but a few.
+    QPs and vertices alone missed 5; the search is local, so the bound allows 1 %); where it reports none, its input
+    is at least as good for min(c_u, psi) as the best vertex (the old rule) and as every grid point but a few.
     """
     f = two_input_filter if shape == "box" else two_input_filter_over(TRIANGLE)
     lo, hi = np.zeros(2), np.full(2, 4.76766)
