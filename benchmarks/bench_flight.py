@@ -19,6 +19,7 @@ import time
 from pathlib import Path
 
 import matplotlib
+import numpy as np
 
 matplotlib.use("Agg")
 
@@ -88,9 +89,14 @@ def main(argv: list[str] | None = None) -> int:
     def num(v, spec: str) -> str:
         return "—" if v is None else format(v, spec)
 
-    for r in rows:
+    def lowest(run) -> str:
+        # h_theta is -inf outside X (the barrier is defined on X only): a flight that left X says so, not "—".
+        v = run.figures.get("min_h_theta")
+        return "—" if v is None or np.isnan(v) else ("−∞ (left X)" if np.isneginf(v) else format(v, ".3g"))
+
+    for r, run in zip(rows, runs):
         lines.append(f"| {r['filter']} | {r['collisions']} of {r['trajectories']} | {num(r['min_distance'], '.3f')} | "
-                     f"{r['reached_goal']} | {num(r['left_C'], '.3g')} | {num(r['min_h_theta'], '.3g')} | "
+                     f"{r['reached_goal']} | {num(r['left_C'], '.3g')} | {lowest(run)} | "
                      f"{num(r['steps_infeasible_in_C'], 'd')} | {num(r['mean_step_ms'], '.2f')} / "
                      f"{num(r['max_step_ms'], '.2f')} |")
     lines += ["", "![the flight: top view and distance to the obstacle](flight.png)", "",
