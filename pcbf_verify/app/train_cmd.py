@@ -68,6 +68,8 @@ def _finite_float(text: str) -> float:
 
 
 MAX_TRAIN_SAMPLES = 1_000_000  # samples per step: 500x the default; far more only exhausts memory
+MAX_ITERATIONS = 10_000_000  # steps of one phase: days even in 2-D; a longer count is a typo, not a plan
+MAX_ROUNDS = 100_000  # learn-verify rounds
 SEED_MAX = (1 << 64) - 1  # torch.manual_seed takes 64 bits; a larger seed would fail deep inside training
 
 
@@ -115,7 +117,7 @@ def _param(text: str) -> tuple[str, float]:
 
 
 def build_parser():
-    _positive_int, _nonnegative_int = int_at_least(1), int_at_least(0)
+    _positive_int, _nonnegative_int = int_at_least(1, MAX_ITERATIONS), int_at_least(0, MAX_ITERATIONS)
 
     d = TrainConfig()
     p = ArgumentParser(
@@ -161,7 +163,7 @@ def build_parser():
     p.add_argument("--beta", type=_finite_float, default=d.beta)
     p.add_argument("--eps-lb", type=_finite_float, default=d.eps_lb)
     p.add_argument("--eps-ub", type=_nonnegative_float, default=d.eps_ub)
-    p.add_argument("--rounds", type=_nonnegative_int, default=0, help="learn-verify rounds (0: train only)")
+    p.add_argument("--rounds", type=int_at_least(0, MAX_ROUNDS), default=0, help="learn-verify rounds (0: train only)")
     p.add_argument("--loop-seconds", type=_positive_float, default=None, help="time budget of the loop (with --rounds)")
     p.add_argument("--proof-boxes", type=int_at_least(1, 10**9), default=None,
                    help=f"box budget of each round's interval proof (default {LoopConfig.proof_max_boxes}, with --rounds; "

@@ -230,6 +230,9 @@ def test_the_loader_rebuilds_what_get_system_accepts(systems):
         (["--hidden", ",".join(["2"] * 65)], "at most 64 layers"),  # was: exit 0, a file the loader refuses
         (["--hidden", "4096,4096"], "parameters"),  # was: exit 0 after training 16.8M parameters, unloadable
         (["--samples", "100000000000000"], "must be at most"),  # was: exit 4, MemoryError
+        (["--iterations", "99999999999999999999"], "must be at most"),  # was: accepted, trained for ever
+        (["--final-iterations", "99999999999999999999"], "must be at most"),
+        (["--rounds", "99999999999999999999"], "must be at most"),
         (["--lambda-feas", "-1"], ">= 0"),  # was: exit 0, trained to maximize the violation
         (["--lambda-vol", "-1"], ">= 0"),
         (["--eps-ub", "-1"], ">= 0"),
