@@ -157,6 +157,7 @@ class CBFQP:
         # The same QP in Clarabel's own form (A u + s = b, s >= 0), for the direct backend:
         # cvxpy's re-stuffing of parameters costs milliseconds, Clarabel's solve tens of microseconds.
         self._P = sparse.csc_matrix(2.0 * np.eye(m))
+        self._P_ascent = sparse.csc_matrix(np.diag([2e-6] * m + [0.0]))  # the convex-concave ascent's (u, t)
         self._settings = clarabel.DefaultSettings()
         self._settings.verbose = False
         self._cone = [clarabel.NonnegativeConeT(1 + len(self.system.inputs.b))]
@@ -208,7 +209,7 @@ class CBFQP:
         """
         a = np.atleast_1d(np.asarray(a, dtype=float))
         lg = np.asarray(lg, dtype=float).reshape(len(a), self.system.m)
-        A = sparse.csc_matrix(np.vstack([-lg, self.system.inputs.A]))
+        A = dense_csc(np.vstack([-lg, self.system.inputs.A]))
         b = np.concatenate([a, self.system.inputs.b])
         q = -2.0 * np.asarray(u_ref, dtype=float)
         cone = self._cone if len(a) == 1 else [clarabel.NonnegativeConeT(len(a) + len(self.system.inputs.b))]
@@ -346,13 +347,13 @@ class CBFQP:
             cones = [clarabel.NonnegativeConeT(2 + len(inputs.b))]
         A = np.vstack(rows)
         if free:  # maximize t, with a small pull toward ``at`` so the solution is unique
-            P = sparse.csc_matrix(np.diag([2e-6] * m + [0.0]))
+            P = self._P_ascent
             q = np.concatenate([-2e-6 * at, [-1.0]])
         else:  # t is not a variable: drop its column
             A = A[:, :m]
-            P = sparse.csc_matrix(2.0 * np.eye(m))
+            P = self._P
             q = -2.0 * np.asarray(u_ref, dtype=float)
-        sol = clarabel.DefaultSolver(P, q, sparse.csc_matrix(A), np.concatenate(rhs), cones, self._settings).solve()
+        sol = clarabel.DefaultSolver(P, q, dense_csc(A), np.concatenate(rhs), cones, self._settings).solve()
         if str(sol.status) not in ("Solved", "AlmostSolved"):
             return None
         return np.array(sol.x[:m], dtype=float)
@@ -475,6 +476,14 @@ class CBFQP:
                 prob.solve(solver=cp.CLARABEL)
                 out[i] = proj.value
         return out
+
+
+def dense_csc(M: np.ndarray) -> sparse.csc_matrix:
+    """``sparse.csc_matrix(M)`` for a small dense M, built directly: the same entries, zeros dropped, in the same
+    order (so Clarabel sees the same matrix), without scipy's general conversion, which costs more than the solve."""
+    nonzero = M.T != 0  # column by column, rows in order: CSC's layout
+    indptr = np.concatenate([[0], np.cumsum(nonzero.sum(axis=1))])
+    return sparse.csc_matrix((M.T[nonzero], np.nonzero(nonzero)[1], indptr), shape=M.shape)
 
 
 class ConcaveSplit:
