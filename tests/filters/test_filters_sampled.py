@@ -273,3 +273,19 @@ def test_indefinite_tightenings_against_a_grid_of_u(two_input_filter, shape):
             worse_than_grid += score < grid.max() - 1e-3 * (1 + abs(grid.max()))
     assert feasible_cases > 100 and missed <= 0.01 * feasible_cases, (missed, feasible_cases)
     assert worse_than_grid <= 6, worse_than_grid  # measured: 2 on the box, 1 on the triangle (the old rule on the box: 52)
+
+
+def test_the_qps_matrices_are_scipys_conversion_entry_for_entry():
+    """dense_csc builds what sparse.csc_matrix(M) builds (zeros dropped, the same order), so the solves are the same."""
+    import scipy.sparse as sp
+
+    from pcbf_verify.filters.cbf_qp import dense_csc
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        M = rng.normal(size=(int(rng.integers(1, 12)), int(rng.integers(1, 6))))
+        M[rng.random(M.shape) < 0.4] = 0.0
+        mine, theirs = dense_csc(M), sp.csc_matrix(M)
+        assert mine.shape == theirs.shape
+        for part in ("data", "indices", "indptr"):
+            assert np.array_equal(getattr(mine, part), getattr(theirs, part))
