@@ -24,7 +24,7 @@ import numpy as np
 matplotlib.use("Agg")
 
 from benchmarks.bench_quadrotor_train import quality  # noqa: E402
-from benchmarks.machine import machine, machine_line, write_results  # noqa: E402
+from benchmarks.machine import machine, machine_line, num, write_results  # noqa: E402
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded  # noqa: E402
 from pcbf_verify.checkpoint import atomic_write_bytes, load_model  # noqa: E402
 from pcbf_verify.filters.flight import flight_plot, flight_study  # noqa: E402
@@ -86,9 +86,6 @@ def main(argv: list[str] | None = None) -> int:
              "| filter | collisions | min distance to the obstacle (m) | reached the goal | left C (share of runs) | "
              "min h_θ | steps infeasible in C | ms per step (mean / max) |",
              "|---|---|---|---|---|---|---|---|"]
-    def num(v, spec: str) -> str:
-        return "—" if v is None else format(v, spec)
-
     def lowest(run) -> str:
         # h_theta is -inf outside X (the barrier is defined on X only): a flight that left X says so, not "—".
         v = run.figures.get("min_h_theta")

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
-from benchmarks.machine import machine, machine_line, write_results
+from benchmarks.machine import machine, machine_line, num, write_results
 from pcbf_verify.app.common import ArgumentParser, int_at_least, run_guarded
 from pcbf_verify.checkpoint import load_model
 from pcbf_verify.errors import InputError
@@ -32,7 +32,7 @@ def vertex_rule(qp: CBFQP, a: float, lg: np.ndarray, psi: ConcaveSplit, u_ref: n
     u, met = qp.sequential_qps(a, lg, psi, u_ref)
     if met:
         return u
-    return qp.vertices[int(np.argmax([min(a + lg @ v, psi.value(v)) for v in qp.vertices]))]
+    return qp.vertices[int(np.argmax([psi.worst(a, lg, v) for v in qp.vertices]))]
 
 
 def compare(qp: CBFQP, states: np.ndarray, u_des: np.ndarray) -> dict:
@@ -42,7 +42,8 @@ def compare(qp: CBFQP, states: np.ndarray, u_des: np.ndarray) -> dict:
     scores, seconds = [], []
     for i in range(len(states)):
         psi = ConcaveSplit(A2[i], B2[i], C2[i])
-        old = qp.meets_sampled(a[i], lg[i], psi, vertex_rule(qp, a[i], lg[i], psi, u_des[i]))
+        v = vertex_rule(qp, a[i], lg[i], psi, u_des[i])
+        old = qp.meets_sampled(a[i], lg[i], psi, v)
         t0 = time.perf_counter()
         u, mode = qp._solve_sampled(a[i], lg[i], A2[i], B2[i], C2[i], u_des[i])
         seconds.append(time.perf_counter() - t0)
@@ -50,8 +51,7 @@ def compare(qp: CBFQP, states: np.ndarray, u_des: np.ndarray) -> dict:
         old_fail, new_fail = old_fail + (not old), new_fail + (not new)
         rescued, lost = rescued + (new and not old), lost + (old and not new)
         if not (old or new):
-            v = vertex_rule(qp, a[i], lg[i], psi, u_des[i])
-            scores.append((min(a[i] + lg[i] @ v, psi.value(v)), min(a[i] + lg[i] @ u, psi.value(u))))
+            scores.append((psi.worst(a[i], lg[i], v), psi.worst(a[i], lg[i], u)))
     ms = 1e3 * np.array(seconds)
     s = np.array(scores).reshape(-1, 2)
     return {"states_in_C": len(states), "old_rule_none_found": old_fail, "search_none_found": new_fail,
@@ -85,7 +85,6 @@ def main(argv: list[str] | None = None) -> int:
     states = states[barrier.h(states) >= 0]
     row = {"model": args.model, "flights": args.flights, "seed": args.seed, **compare(qp, states, u_des(0.0, states)),
            "seconds": time.perf_counter() - t0}
-    num = lambda v, spec: "—" if v is None else format(v, spec)  # noqa: E731
     lines = [f"# The sampled-data filter's search over several inputs ({machine_line(info)})", "",
              f"`python -m benchmarks.bench_sampled_search {' '.join(sys.argv[1:] if argv is None else argv)}`: "
              f"{args.flights} flights of the CBF-QP (seed {args.seed}, the search in the loop), then both rules at "

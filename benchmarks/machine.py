@@ -29,6 +29,11 @@ def machine() -> dict:
     }
 
 
+def num(v, spec: str) -> str:
+    """``format(v, spec)`` for a table cell, or a dash where the figure does not exist (None)."""
+    return "—" if v is None else format(v, spec)
+
+
 def machine_line(info: dict) -> str:
     return f"{info['cpu']}, {info['cores']} cores, Python {info['python']}, load average {info['load_average_1min_at_start']} at start"
 

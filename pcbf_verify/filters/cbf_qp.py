@@ -360,12 +360,12 @@ class CBFQP:
 
     def _most_feasible(self, a, lg, piece: "ConcaveSplit", start: np.ndarray, rounds: int = 8) -> np.ndarray:
         """Raise min(c_u, psi(u)) over U from ``start`` by convex-concave rounds (each one can only raise it)."""
-        best, score = start, min(a + lg @ start, piece.value(start))
+        best, score = start, piece.worst(a, lg, start)
         for _ in range(rounds):
             u = self._ccp_solve(a, lg, piece, best, None)
             if u is None:
                 break
-            new = min(a + lg @ u, piece.value(u))
+            new = piece.worst(a, lg, u)
             if new <= score + 1e-9 * (1 + abs(score)):
                 break
             best, score = u, new
@@ -512,6 +512,10 @@ class ConcaveSplit:
 
     def values(self, U: np.ndarray) -> np.ndarray:
         return self.A2 + U @ self.B2 + np.einsum("ni,ij,nj->n", U, self.C, U)
+
+    def worst(self, a: float, lg: np.ndarray, u: np.ndarray) -> float:
+        """min(c_u, psi(u)) with c_u = a + lg u: what the search raises, >= 0 (the margin is in a and A2) where u meets both."""
+        return min(float(a + lg @ u), self.value(u))
 
     def tangent(self, at: np.ndarray) -> tuple[float, np.ndarray]:
         """(w0, wu): the lower bound at ``at`` is w0 + wu u - ||L u||^2."""
