@@ -90,6 +90,16 @@ class TrainConfig:
     # the hinge max(0, delta - (1 - required_share) h), i.e. h_theta >= required_share * h there, times
     # required_weight, added to L_feas: a constraint like the condition, never traded for volume (docs/training.md,
     # "Required states").  Systems without required states train exactly as before.
+    # The violation search inside training (learner.attack): this many points of C that a random local search
+    # drives toward low c each step (0: off), with ``attack_trials`` Gaussian moves of ``attack_scale`` times X's
+    # width per point and step, the ``attack_refresh`` share of the least violating redrawn from S each step.
+    attack_points: int = 0
+    attack_trials: int = 2
+    attack_scale: float = 0.02
+    attack_refresh: float = 0.1
+    attack_weight: float = 0.2  # its term in L_feas: this times the mean hinge over the search's points in C
+    attack_exit_weight: float = 0.2  # the exit term there (as at the hard set)
+    attack_start: float = 0.5  # the search joins the loss from this share of the iterations on (and in every fine-tune)
     required_samples: int = 512
     required_share: float = 0.1
     required_weight: float = 1.0
@@ -137,6 +147,12 @@ class TrainConfig:
         if not (self.required_samples >= 1 and _finite(self.required_share) and 0 <= self.required_share < 1
                 and _finite(self.required_weight) and self.required_weight >= 0):
             raise ValueError("required_samples >= 1, 0 <= required_share < 1 and a finite required_weight >= 0 are required")
+        if not (self.attack_points >= 0 and self.attack_trials >= 1 and _finite(self.attack_scale)
+                and self.attack_scale > 0 and _finite(self.attack_refresh) and 0 <= self.attack_refresh <= 1
+                and _finite(self.attack_start) and 0 <= self.attack_start <= 1 and _finite(self.attack_weight)
+                and self.attack_weight >= 0 and _finite(self.attack_exit_weight) and self.attack_exit_weight >= 0):
+            raise ValueError("attack_points >= 0, attack_trials >= 1, a finite attack_scale > 0 and "
+                             "0 <= attack_refresh, attack_start <= 1 and finite attack weights >= 0 are required")
         if self.eps_cap is not None and not self.eps_cap >= 1:
             raise ValueError("eps_cap must be >= 1 (or None)")
         # Weights and the band of Omega_beta: a negative weight turns the loss it scales around, NaN or inf poisons

@@ -15,6 +15,7 @@ from typing import Callable
 import numpy as np
 import torch
 
+from learner.attack import ViolationSearch
 from learner.config import FEASIBILITY_PER, METHODS, SAMPLINGS, VOLUME_DOMAINS, VOLUME_UNITS, History, TrainConfig
 from learner.losses import feasibility_terms, required_loss, volume_loss
 from learner.pareto import REGION_CODES, pareto_direction
@@ -101,6 +102,7 @@ class Trainer:
         self.pool = SafeSetPool(system, config.pool_size, self.rng)
         self.required_x, self.required_h = self._required_samples()
         self._start_network(self.barrier)
+        self.attack = self._new_attack(0)
         self.history = History()
         self.hard_x = torch.zeros((0, system.n), dtype=torch.float64)
         self.hard_values: dict = {}
@@ -124,6 +126,18 @@ class Trainer:
             raise InputError(f"{self.system.name}: a required state lies outside the safe set (h = {float(np.min(h)):.3g} "
                              f"at {np.round(worst, 4).tolist()}), so no C inside S can contain it")
         return torch.as_tensor(points), torch.as_tensor(h)
+
+    def _new_attack(self, restarts: int) -> ViolationSearch | None:
+        """The violation search (learner.attack), from its own generator (per restart); None when attack_points is 0."""
+        cfg = self.config
+        if cfg.attack_points == 0:
+            return None
+        return ViolationSearch(self.system, cfg.attack_points, cfg.attack_trials, cfg.attack_scale, cfg.attack_refresh,
+                               np.random.default_rng([cfg.seed, 23, restarts]))
+
+    def attack_active(self) -> bool:
+        """Whether the violation search joins this step's loss (from ``attack_start`` of the iterations on)."""
+        return self.attack is not None and self.step_count >= self.config.attack_start * self.config.iterations
 
     def required_term(self) -> torch.Tensor | None:
         """required_weight x the required states' hinge (learner.losses.required_loss), or None without any."""
@@ -216,6 +230,13 @@ class Trainer:
         else:
             denominator = int(counted.sum())
         loss_feas = hinge.sum() / max(denominator, 1)
+        if self.attack_active():
+            # Its own term, a mean over the search's points in C: they are where c is low by construction, so
+            # they neither dilute the samples' term nor enter the violating share that moves Omega_beta.
+            x_a, v_a = self.attack.step(self.barrier, self.pool.x)
+            hinge_a, counted_a, _ = feasibility_terms(self.barrier, x_a, v_a, self.margin, cfg.band,
+                                                      cfg.attack_exit_weight, vertices)
+            loss_feas = loss_feas + cfg.attack_weight * hinge_a.sum() / max(int(counted_a.sum()), 1)
         stats = {
             "volume_fraction": float(inside.double().mean()),
             "violation_fraction": float(((c.detach() < self.margin) & counted).sum() / max(int(counted.sum()), 1)),
@@ -399,7 +420,7 @@ class Trainer:
         self._reset_network()
 
     _STATE = ("barrier", "params", "optimizer", "eps_ub", "eps_first", "eps_lb", "_violations", "step_count", "rng",
-              "generator", "history", "_recent", "lr", "lambda_feas", "homotopy")
+              "generator", "history", "_recent", "lr", "lambda_feas", "homotopy", "attack")
 
     def _snapshot(self) -> dict:
         """What a training run changes (references: a reset replaces these objects, it never mutates them)."""
@@ -514,6 +535,7 @@ class Trainer:
         self.rng, self.generator = seed_everything(self.config.seed)
         torch.manual_seed(self.config.seed + 1000 * len(self.history.restarts))
         self._start_network(make_barrier(self.system, self.config))
+        self.attack = self._new_attack(len(self.history.restarts))
         self.history = History(restarts=self.history.restarts, collapses=self.history.collapses)  # curves of the run that counts
 
 

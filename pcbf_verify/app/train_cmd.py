@@ -160,6 +160,8 @@ def build_parser():
     p.add_argument("--lambda-vol", type=_nonnegative_float, default=d.lambda_vol)
     p.add_argument("--input-homotopy", type=_finite_float, default=d.input_homotopy,
                    help="training sees U scaled by this about its centre at first, falling to 1 over the first half (1: off)")
+    p.add_argument("--attack-points", type=int_at_least(0, MAX_TRAIN_SAMPLES), default=d.attack_points,
+                   help="points of the violation search inside training (0: off; see docs/training.md)")
     p.add_argument("--beta", type=_finite_float, default=d.beta)
     p.add_argument("--eps-lb", type=_finite_float, default=d.eps_lb)
     p.add_argument("--eps-ub", type=_nonnegative_float, default=d.eps_ub)
@@ -276,6 +278,7 @@ def _config_from_args(args):
             lambda_feas=args.lambda_feas,
             lambda_vol=args.lambda_vol,
             input_homotopy=args.input_homotopy,
+            attack_points=args.attack_points,
             beta=args.beta,
             eps_lb=args.eps_lb,
             eps_ub=args.eps_ub,
