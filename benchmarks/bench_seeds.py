@@ -19,6 +19,7 @@ under the tables, so a rerun that rewrites NAME.md keeps it (--note - removes it
 from __future__ import annotations
 
 import json
+import shlex
 import statistics
 import subprocess
 import sys
@@ -45,15 +46,16 @@ def kernel_flag(system: str) -> list[str]:
     return [] if get_system(system).kernel is not None else ["--kernel", "hj"]
 
 
-def run_one(system: str, seed: int, rounds: int, folder: Path) -> dict:
-    """One `pcbf-train SYSTEM --rounds R --seed S -o ...` run and what its model file records."""
+def run_one(system: str, seed: int, rounds: int, folder: Path, flags: tuple = ()) -> dict:
+    """One `pcbf-train SYSTEM --rounds R --seed S -o ... [flags]` run and what its model file records."""
     model = folder / f"{system}-seed{seed}.pt"
     command = [str(ROOT / ".venv" / "bin" / "pcbf-train"), system, "--rounds", str(rounds), "--seed", str(seed),
-               "-o", str(model), *kernel_flag(system)]
+               "-o", str(model), *kernel_flag(system), *flags]
     t0 = time.perf_counter()
     proc = subprocess.run(command, capture_output=True, text=True, cwd=ROOT)
     seconds = time.perf_counter() - t0
     row = {"system": system, "seed": seed, "command": " ".join(command[1:]).replace(str(ROOT) + "/", ""),
+           "flags": shlex.join(flags),
            "exit_code": proc.returncode, "seconds": round(seconds, 1),
            "summary": proc.stdout.strip().splitlines()[-1] if proc.stdout.strip() else proc.stderr.strip()[-300:]}
     return {**row, **model_record(model, proc.returncode)}
@@ -117,8 +119,10 @@ def _pct(v) -> str:
 
 
 def table(info: dict, rows: list[dict], summary: list[dict], rounds: int, note: str | None = None) -> str:
+    flags = sorted({r.get("flags", "") for r in rows})
+    options = "defaults" if flags == [""] else "defaults and " + ", ".join(f"`{f}`" if f else "none" for f in flags)
     lines = [
-        f"# {len({r['seed'] for r in rows})} seeds per system: `pcbf-train SYSTEM --rounds R --seed S`, defaults",
+        f"# {len({r['seed'] for r in rows})} seeds per system: `pcbf-train SYSTEM --rounds R --seed S`, {options}",
         "",
         f"Machine: {machine_line(info)}. One torch thread per run, runs one after another; the machine was shared",
         "with other jobs, so the times are inflated and vary with the load. Written by `benchmarks/bench_seeds.py`.",
@@ -167,7 +171,10 @@ def main(argv=None) -> int:
     p.add_argument("--note", default=None, metavar="FILE",
                    help="Markdown printed under the tables and kept in NAME.json for later reruns ('-': remove it)")
     p.add_argument("--only-write", action="store_true", help="run nothing: rewrite NAME.md from NAME.json (and --note)")
+    p.add_argument("--train-flags", default="", metavar="FLAGS",
+                   help="more pcbf-train options for every run, one quoted string (default: none, the defaults)")
     args = p.parse_args(argv)
+    flags = tuple(shlex.split(args.train_flags))
     folder = Path(args.models)
     folder.mkdir(parents=True, exist_ok=True)
     out = Path(args.out)
@@ -200,7 +207,7 @@ def main(argv=None) -> int:
         for seed in args.seeds:
             if (system, seed) in done:
                 continue
-            row = run_one(system, seed, args.rounds, folder)
+            row = run_one(system, seed, args.rounds, folder, flags)
             rows.append(row)
             print(json.dumps({k: row[k] for k in ("system", "seed", "certified", "coverage", "leak", "seconds")}),
                   file=sys.stderr, flush=True)

@@ -46,3 +46,22 @@ def test_only_write_without_results_or_with_an_unreadable_note_is_an_input_error
     _results(tmp_path)
     with pytest.raises(InputError, match="--note: cannot read"):
         bench_seeds.main(["--only-write", "--out", str(tmp_path), "--note", str(tmp_path / "missing.md")])
+
+
+def test_runs_with_more_flags_say_so_in_the_title_and_pass_them_to_pcbf_train(tmp_path, monkeypatch):
+    info = {"cpu": "test", "cores": 2, "python": "3.11", "load_average_1min_at_start": 0.5}
+    bench_seeds._write(tmp_path, info, [ROW], 15)
+    assert "--seed S`, defaults\n" in (tmp_path / "seeds.md").read_text()
+    bench_seeds._write(tmp_path, info, [{**ROW, "flags": "--attack-points 512"}], 15)
+    assert "--seed S`, defaults and `--attack-points 512`\n" in (tmp_path / "seeds.md").read_text()
+    seen = []
+
+    def fake_run(command, **kwargs):
+        seen.append(command)
+        raise SystemExit(0)  # stop before any training: only the command line is checked
+
+    monkeypatch.setattr(bench_seeds.subprocess, "run", fake_run)
+    with pytest.raises(SystemExit):
+        bench_seeds.main(["--systems", "double_integrator", "--seeds", "0", "--out", str(tmp_path / "o"),
+                          "--models", str(tmp_path / "m"), "--train-flags", "--attack-points 512 --quiet"])
+    assert seen[0][-3:] == ["--attack-points", "512", "--quiet"]
