@@ -8,8 +8,8 @@ one with the lowest c among those in C (c only binds on C); the ``refresh`` shar
 highest is redrawn from the pool (uniform in S), so the search keeps exploring.  Zeroth order and exact: c is
 evaluated from the system's own values, no gradient of f, g or h is needed.
 
-The points join the feasibility loss beside the samples and the hard set (``Trainer.losses``), with the hard
-set's exit weight; they are training data only, never evidence: every check and certificate samples afresh.
+The points enter the feasibility loss as a term of their own beside the samples' and the hard set's
+(``Trainer.losses``); they are training data only, never evidence: every check and certificate samples afresh.
 """
 
 from __future__ import annotations
@@ -68,7 +68,7 @@ class ViolationSearch:
         self.x = flat[pick]
         kept = score[np.arange(self.size), best]
         values = {k: v[torch.as_tensor(pick)] for k, v in values.items()}
-        redraw = max(int(round(self.refresh * self.size)), 0)
+        redraw = int(round(self.refresh * self.size))
         if redraw:
             # The highest scores (outside C first, then the best satisfied) make room for fresh pool samples.
             worst = np.argsort(-kept, kind="stable")[:redraw]
@@ -76,7 +76,6 @@ class ViolationSearch:
             self.x[worst] = fresh
             fresh_values = self.system.evaluate(fresh)
             index = torch.as_tensor(worst)
-            values = {k: v.clone() for k, v in values.items()}
-            for k, v in fresh_values.items():
+            for k, v in fresh_values.items():  # values[k] is a copy already (indexed by pick above)
                 values[k][index] = torch.as_tensor(v)
         return torch.as_tensor(self.x.copy()), values

@@ -86,13 +86,10 @@ class TrainConfig:
     # Measured (docs/training.md, eleventh session): pendulum_lqr seed 2's second candidate 58.1 % of S (55.3 % without),
     # the loop's certificate 91.50 % of the kernel (91.08 %).
     dip_homotopy: float = 2.0
-    # The system's required states (ControlAffineSystem.required): this many samples of them, held inside C by
-    # the hinge max(0, delta - (1 - required_share) h), i.e. h_theta >= required_share * h there, times
-    # required_weight, added to L_feas: a constraint like the condition, never traded for volume (docs/training.md,
-    # "Required states").  Systems without required states train exactly as before.
     # The violation search inside training (learner.attack): this many points of C that a random local search
     # drives toward low c each step (0: off), with ``attack_trials`` Gaussian moves of ``attack_scale`` times X's
-    # width per point and step, the ``attack_refresh`` share of the least violating redrawn from S each step.
+    # width per point and step, the ``attack_refresh`` share of the least violating redrawn from S each step
+    # (docs/training.md, "Focused samples": an option, not a default).
     attack_points: int = 0
     attack_trials: int = 2
     attack_scale: float = 0.02
@@ -100,6 +97,10 @@ class TrainConfig:
     attack_weight: float = 0.2  # its term in L_feas: this times the mean hinge over the search's points in C
     attack_exit_weight: float = 0.2  # the exit term there (as at the hard set)
     attack_start: float = 0.5  # the search joins the loss from this share of the iterations on (and in every fine-tune)
+    # The system's required states (ControlAffineSystem.required): this many samples of them, held inside C by
+    # the hinge max(0, delta - (1 - required_share) h), i.e. h_theta >= required_share * h there, times
+    # required_weight, added to L_feas: a constraint like the condition, never traded for volume (docs/training.md,
+    # "Required states").  Systems without required states train exactly as before.
     required_samples: int = 512
     required_share: float = 0.1
     required_weight: float = 1.0
