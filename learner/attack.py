@@ -19,16 +19,14 @@ import torch
 
 from pcbf_verify.barrier import NeuralBarrier
 from pcbf_verify.systems.base import ControlAffineSystem
+from pcbf_verify.systems.periodic import wrap_periodic
 
 
 def _wrap(points: np.ndarray, system: ControlAffineSystem) -> np.ndarray:
     """Clip to X along ordinary states, wrap into [lo, lo + 2 pi) along periodic ones."""
-    out = np.clip(points, system.lo, system.hi)
-    for i, periodic in enumerate(system.periodic):
-        if periodic:
-            width = system.hi[i] - system.lo[i]
-            out[:, i] = system.lo[i] + np.mod(points[:, i] - system.lo[i], width)
-    return out
+    periodic = np.asarray(system.periodic, dtype=bool)
+    wrapped = wrap_periodic(points, periodic, system.lo, system.hi)
+    return np.where(periodic, wrapped, np.clip(points, system.lo, system.hi))
 
 
 class ViolationSearch:

@@ -17,6 +17,7 @@ import numpy as np
 from scipy.interpolate import RegularGridInterpolator
 
 from pcbf_verify.filters.base import FilterInputError, FilterResult, as_batch
+from pcbf_verify.systems.periodic import wrap_periodic
 
 
 class GridValueFilter:
@@ -45,12 +46,7 @@ class GridValueFilter:
 
     def _wrap(self, x: np.ndarray) -> np.ndarray:
         """Return x with periodic coordinates wrapped into the grid's range."""
-        x = np.array(x, dtype=float, copy=True)
-        for i, periodic in enumerate(self.system.periodic):
-            if periodic:
-                width = self.hi[i] - self.lo[i]
-                x[:, i] = self.lo[i] + np.mod(x[:, i] - self.lo[i], width)
-        return x
+        return wrap_periodic(x, self.system.periodic, self.lo, self.hi)
 
     def value(self, x: np.ndarray) -> np.ndarray:
         """Return V at states x (N, n); NaN outside the grid."""

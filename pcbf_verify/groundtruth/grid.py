@@ -12,6 +12,7 @@ from scipy import ndimage
 
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem
+from pcbf_verify.systems.periodic import wrap_periodic
 
 DEFAULT_MARGIN = 0.05  # grid padding beyond the safe-set box, as a fraction of its width per axis
 
@@ -73,12 +74,7 @@ class GroundTruth:
 
     def _wrap(self, x: np.ndarray) -> np.ndarray:
         """Points with periodic coordinates mapped into [lo, hi) of their axis."""
-        x = np.array(x, dtype=float, copy=True)
-        for i, p in enumerate(self.periodic):
-            if p:
-                lo, period = self.axes[i][0], self.axes[i][-1] - self.axes[i][0]
-                x[:, i] = lo + np.mod(x[:, i] - lo, period)
-        return x
+        return wrap_periodic(x, self.periodic, [a[0] for a in self.axes], [a[-1] for a in self.axes])
 
     def _points(self, x) -> np.ndarray:
         try:

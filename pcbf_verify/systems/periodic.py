@@ -1,4 +1,5 @@
-"""The proof that f, g and h are 2 pi periodic in a state marked periodic (exact, on the CasADi graph)."""
+"""Periodic states: the proof that f, g and h are 2 pi periodic in a state marked periodic (exact, on the CasADi
+graph), and the one map of points into a periodic state's range."""
 
 from __future__ import annotations
 
@@ -6,6 +7,16 @@ import math
 from fractions import Fraction
 
 import casadi as ca
+import numpy as np
+
+
+def wrap_periodic(x: np.ndarray, periodic, lo, hi) -> np.ndarray:
+    """A float copy of points x (N, n) with each periodic coordinate i mapped into [lo_i, hi_i) modulo hi_i - lo_i."""
+    x = np.array(x, dtype=float, copy=True)
+    for i, p in enumerate(periodic):
+        if p:
+            x[:, i] = lo[i] + np.mod(x[:, i] - lo[i], hi[i] - lo[i])
+    return x
 
 _PERIODIC_OPS = (ca.OP_SIN, ca.OP_COS, ca.OP_TAN)  # period 2 pi (tan: pi), so k x_i + r is safe for integer k
 
