@@ -14,6 +14,7 @@ import torch
 from pcbf_verify.barrier import NeuralBarrier
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem
+from pcbf_verify.systems.periodic import wrap_periodic
 
 
 def sample_safe_set(system: ControlAffineSystem, count: int, rng: np.random.Generator, tries: int = 1000) -> np.ndarray:
@@ -101,10 +102,12 @@ def boundary_points(
 
 
 def neighbourhood(points: np.ndarray, system: ControlAffineSystem, count: int, radius: float, rng) -> np.ndarray:
-    """The points and a Gaussian cloud of neighbours around each, clipped to X."""
+    """The points and a Gaussian cloud of neighbours around each: periodic states wrapped into X's range, the
+    others clipped to X (a clipped heading would pile a cloud at -pi or pi up on X's edge instead of going round)."""
     points = np.atleast_2d(points)
     if len(points) == 0:
         return points.reshape(0, system.n)
     scale = radius * (system.hi - system.lo)
     cloud = points[:, None, :] + rng.normal(size=(len(points), count, system.n)) * scale
-    return np.clip(np.concatenate([points, cloud.reshape(-1, system.n)]), system.lo, system.hi)
+    out = wrap_periodic(np.concatenate([points, cloud.reshape(-1, system.n)]), system.periodic, system.lo, system.hi)
+    return np.clip(out, system.lo, system.hi)

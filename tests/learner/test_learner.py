@@ -5,7 +5,7 @@ import pytest
 import torch
 from scipy import stats
 
-from learner.sampling import SafeSetPool, boundary_points, inside_mask
+from learner.sampling import SafeSetPool, boundary_points, inside_mask, neighbourhood
 from learner.train import TrainConfig, Trainer, make_barrier, train
 from pcbf_verify import get_system, load_model
 from pcbf_verify.app.train_cmd import main as train_main
@@ -60,6 +60,24 @@ def test_boundary_points_lie_on_the_boundary():
     x, _ = boundary_points(trainer.barrier, trainer.pool, 200, torch.Generator().manual_seed(1))
     assert len(x) > 0
     assert np.max(np.abs(trainer.barrier.h(x.numpy()))) < 1e-4
+
+
+def test_neighbourhood_clouds_wrap_periodic_states_and_clip_the_others():
+    """A cloud around a heading near pi goes round to -pi (not piled up at pi); other states stay in X."""
+    system = get_system("dubins_car")
+    i = system.periodic.index(True)
+    centre = (system.lo + system.hi) / 2
+    centre[i] = system.hi[i] - 0.01
+    cloud = neighbourhood(centre[None], system, 4000, 0.05, np.random.default_rng(0))
+    assert cloud.shape == (4001, system.n)
+    assert np.all((cloud >= system.lo) & (cloud <= system.hi))
+    heading = cloud[1:, i]
+    assert np.mean(heading < system.lo[i] + 1.0) > 0.3  # wrapped round: well over a third near -pi
+    assert np.mean(heading >= system.hi[i] - 1e-12) < 0.01  # none piled up on the edge
+    # the circular distance to the centre is what the Gaussian drew (sd 0.05 of the 2 pi width)
+    gap = np.angle(np.exp(1j * (heading - centre[i])))
+    assert abs(np.std(gap) / (0.05 * 2 * np.pi) - 1) < 0.1
+    assert np.array_equal(cloud[0], centre)  # the point itself comes first, unchanged
 
 
 def test_same_seed_same_weights_and_different_seed_differs():
