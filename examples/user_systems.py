@@ -3,9 +3,10 @@
 This is the worked example of docs/systems.md: a cart on a rail with viscous
 friction, p' = v, v' = -c v + u, pushed by a bounded force |u| <= u_max, that
 must stay in the box |p| <= p_max, |v| <= v_max.  Beside it: the same cart with two inputs in a hexagon
-(``damped_cart_polytope``), a jerk-limited triple integrator (3 states, ``triple_integrator``) and a forced
-Van der Pol oscillator (``van_der_pol``), the last two as a new user would try the defaults (docs/training.md,
-"Systems the catalog does not have").
+(``damped_cart_polytope``), a jerk-limited triple integrator (3 states, ``triple_integrator``), a forced
+Van der Pol oscillator (``van_der_pol``) and a car keeping its lane (``lane_keeping``, heading periodic, with its
+kernel in closed form), the last three as a new user would try the defaults (docs/training.md, "Systems the
+catalog does not have").
 """
 
 from __future__ import annotations
@@ -158,4 +159,55 @@ def van_der_pol(mu: float = 1.0, u_max: float = 1.0, bound: float = 1.5, sharpne
         params={"mu": float(mu), "u_max": float(u_max), "bound": float(bound), "sharpness": float(sharpness)},
         true_safe=lambda z: np.all(np.abs(np.atleast_2d(z)) <= bound, axis=1),
         safe_box=((-bound, -bound), (bound, bound)),
+    )
+
+
+def lane_keeping(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0,
+                 sharpness: float = 20.0) -> ControlAffineSystem:
+    """Return a car keeping its lane: y' = v sin(psi), psi' = u, |u| <= u_max, S = {|y| <= w}, the heading periodic.
+
+    The Dubins car's wall in two states (no position along the lane).  Its viability kernel is in closed form: heading
+    toward a wall (sin psi > 0 for the upper one) the car must turn parallel to it by the shorter way at full rate,
+    which brings it R (1 - |cos psi|) closer (R = v / u_max, the turning radius), so K = {|y| <= w and the distance to
+    the wall ahead is at least R (1 - |cos psi|)}; area 4 pi w - 2 R (pi - 2) (for R <= 2 w).  Its boundary has a
+    ridge at the heading straight at each wall, where both turning directions are equally good.
+    """
+    if not (speed > 0 and u_max > 0 and half_width > 0):
+        raise ValueError("lane_keeping needs positive speed, u_max and half_width")
+    radius = speed / u_max
+    if radius > 2 * half_width:
+        raise ValueError("lane_keeping's closed-form kernel needs the turning radius speed / u_max <= 2 half_width")
+    x = ca.SX.sym("x", 2)
+    h = soft_min(box_constraints(x, [-half_width], [half_width], [0]), sharpness)
+
+    def true_safe(z: np.ndarray) -> np.ndarray:
+        return np.abs(np.atleast_2d(z)[:, 0]) <= half_width
+
+    def kernel(z: np.ndarray) -> np.ndarray:
+        z = np.atleast_2d(z)
+        y, s, c = z[:, 0], np.sin(z[:, 1]), np.abs(np.cos(z[:, 1]))
+        ahead = np.where(s > 0, half_width - y, np.where(s < 0, half_width + y, np.inf))  # distance to the wall ahead
+        return true_safe(z) & (ahead >= radius * (1 - c))
+
+    return ControlAffineSystem(
+        name="lane_keeping",
+        x=x,
+        f=ca.vertcat(speed * ca.sin(x[1]), 0),
+        g=ca.vertcat(0, 1),
+        h=h,
+        state_lo=(-1.25 * half_width, -np.pi),  # X: the lane grown by 25 %; one turn of heading
+        state_hi=(1.25 * half_width, np.pi),
+        inputs=InputPolytope.box([-u_max], [u_max]),
+        state_names=("y", "psi"),
+        input_names=("u",),
+        periodic=(False, True),
+        params={"speed": float(speed), "u_max": float(u_max), "half_width": float(half_width),
+                "sharpness": float(sharpness)},
+        safe_set=f"|y| <= {half_width}",
+        true_safe=true_safe,
+        kernel=kernel,
+        kernel_area=float(4 * np.pi * half_width - 2 * radius * (np.pi - 2)),
+        kernel_description="turning parallel to the wall ahead the shorter way: its distance >= R (1 - |cos psi|)",
+        safe_box=((-half_width, -np.pi), (half_width, np.pi)),
+        notes="the Dubins car's wall in two states (docs/training.md)",
     )

@@ -191,3 +191,36 @@ def not_a_scheduler() -> tuple[socket.socket, int]:
 
     threading.Thread(target=serve, daemon=True).start()
     return server, server.getsockname()[1]
+
+
+def points_of_c_and_its_boundary(barrier, count: int, seed: int = 0) -> np.ndarray:
+    """Uniform points of X inside C, and as many just inside C's boundary (40 bisections of segments from points of
+    C to points outside it): where violations of the condition live."""
+    system = barrier.system
+    rng = np.random.default_rng(seed)
+    x = system.lo + (system.hi - system.lo) * rng.random((count, system.n))
+    h_theta = barrier.evaluate(x)["h_theta"]
+    inside, outside = x[h_theta >= 0], x[h_theta < 0][:4000]
+    a, b = inside[:4000], outside[: min(4000, len(inside))]
+    a = a[: len(b)]
+    for _ in range(40):
+        mid = 0.5 * (a + b)
+        in_c = barrier.evaluate(mid)["h_theta"] >= 0
+        a, b = np.where(in_c[:, None], mid, a), np.where(in_c[:, None], b, mid)
+    return np.concatenate([inside, a])
+
+
+def condition_by_autograd(barrier, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(h_theta, c) at points from torch's forward pass and autograd, the system's f and g in float64, independently
+    of the prover and of the barrier's own gradient code (c = max over U's vertices of grad h_theta . (f + g v)
+    + gamma h_theta)."""
+    system = barrier.system
+    xt = torch.tensor(points, dtype=torch.float64, requires_grad=True)
+    y = barrier.network(xt)
+    (grad_square,) = torch.autograd.grad((y * y).sum(), xt)
+    sv = system.evaluate(points)
+    h_theta = sv["h"] - y.detach().numpy() ** 2
+    grad = sv["grad_h"] - grad_square.numpy()
+    xdot = sv["f"][:, None, :] + np.einsum("nim,vm->nvi", sv["g"], system.inputs.vertices)
+    c = np.max(np.einsum("ni,nvi->nv", grad, xdot), axis=1) + barrier.alpha.gamma * h_theta
+    return h_theta, c

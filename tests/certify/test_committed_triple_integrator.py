@@ -10,10 +10,10 @@ import json
 from pathlib import Path
 
 import numpy as np
-import torch
 
 from certify.certificate import certificate_errors
 from pcbf_verify.checkpoint import load_model
+from tests.helpers import condition_by_autograd, points_of_c_and_its_boundary
 
 REPORT = Path(__file__).resolve().parents[2] / "reports" / "triple_integrator"
 SYSTEM = "examples.user_systems:triple_integrator"
@@ -30,27 +30,8 @@ def test_the_committed_triple_integrator_report_is_a_sound_certificate():
     barrier = load_model(REPORT / "model.pt", system=SYSTEM).barrier
     system = barrier.system
     assert system.n == 3 and system.name == "triple_integrator"
-    rng = np.random.default_rng(0)
-    x = system.lo + (system.hi - system.lo) * rng.random((200_000, 3))
-    ev = barrier.evaluate(x)
-    inside = x[ev["h_theta"] >= 0]
-    # Just inside the boundary of C: bisect h_theta along segments from points of C to points outside it.
-    outside = x[ev["h_theta"] < 0][:4000]
-    a, b = inside[:4000], outside[: min(4000, len(inside))]
-    a = a[: len(b)]
-    for _ in range(40):
-        mid = 0.5 * (a + b)
-        in_c = barrier.evaluate(mid)["h_theta"] >= 0
-        a, b = np.where(in_c[:, None], mid, a), np.where(in_c[:, None], b, mid)
-    points = np.concatenate([inside, a])
+    points = points_of_c_and_its_boundary(barrier, 200_000)
     assert len(points) > 50_000 and np.all(system.true_safe(points))
-    xt = torch.tensor(points, dtype=torch.float64, requires_grad=True)
-    y = barrier.network(xt)  # MLP(x) by torch's forward pass; its gradient by autograd
-    (grad_square,) = torch.autograd.grad((y * y).sum(), xt)
-    sv = system.evaluate(points)
-    h_theta = sv["h"] - y.detach().numpy() ** 2
-    grad = sv["grad_h"] - grad_square.numpy()
+    h_theta, c = condition_by_autograd(barrier, points)
     assert np.all(h_theta >= -1e-12)
-    xdot = sv["f"][:, None, :] + np.einsum("nim,vm->nvi", sv["g"], system.inputs.vertices)
-    c = np.max(np.einsum("ni,nvi->nv", grad, xdot), axis=1) + barrier.alpha.gamma * h_theta
     assert c.min() >= 0, c.min()

@@ -245,6 +245,18 @@ def test_hj_inverted_pendulum_agrees_with_analytic_kernel(hj_cache):
 
 
 @needs_hj
+def test_hj_lane_keeping_agrees_with_its_closed_form_kernel(hj_cache):
+    """The lane-keeping car (examples.user_systems): a periodic heading and a kernel whose boundary has a ridge at
+    the heading straight at each wall; the HJ solve and the closed form (turn parallel the shorter way) must agree."""
+    system = get_system("examples.user_systems:lane_keeping")
+    gt = hj_ground_truth(system, (121, 121), cache_dir=hj_cache)
+    assert gt.info["converged"] and gt.periodic == (False, True)
+    assert gt.area() == pytest.approx(system.kernel_area, rel=5e-3)
+    # Measured 0.07 % of the kernel area at 121 x 121; under 1 % is the requirement.
+    assert symmetric_difference_to_exact(gt, system) < 1e-2 * system.kernel_area
+
+
+@needs_hj
 def test_hj_cache_hit_does_not_recompute(hj_double_integrator, hj_cache):
     again = hj_ground_truth(get_system("double_integrator"), (121, 121), cache_dir=hj_cache)
     assert again.info["from_cache"] and not hj_double_integrator.info["from_cache"]
