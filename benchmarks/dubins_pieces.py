@@ -1,12 +1,12 @@
 """How much of the Dubins car's viability kernel the union of its one-turn-direction kernels holds,
-and how much of it the straight-wall lemma leaves to any smooth barrier.
+and how much of it the straight-wall lemma leaves to a smooth barrier whose set has no cut.
 
 A barrier made of pieces (the union of control-invariant sets is control invariant) could give
 each piece one turning direction: the car restricted to u in [0, u_max] (left turns) or
 [-u_max, 0] (right turns).  This computes the three HJ kernels on the same grid (41^3 by default,
 the loop's) and counts grid nodes: how much of K the union K_left | K_right holds.
 
-The lemma (docs/training.md, "why 90 % needs a barrier that is not smooth"): along a straight wall,
+The lemma (docs/training.md, "why 90 % needs a barrier that is not smooth", refuted below): along a straight wall,
 a C^1 barrier whose forbidden region is {d < d_b(s, theta)} (d the distance to the wall) needs
 |d_b_theta| >= |sin phi| wherever the heading points at the wall (phi its angle from the wall's
 tangent), so d_b is monotone over those headings and, averaged along the wall, at least
@@ -15,6 +15,11 @@ R (1 + cos phi) <= d < R (1 - cos phi) that the kernel keeps (its boundary R (1 
 ridge at the heading straight at the wall) is lost.  Each wall picks its sense; the script counts,
 for the best of the 16 choices, the kernel's nodes outside every wall's lost band (the disc's loss
 and the corners are left out, so this is an estimate of the ceiling from above, not a proof).
+
+The count holds only for a C without cuts: the lemma's premise that C's boundary near a wall is a graph over the
+heading is false for what a smooth barrier can do.  A smooth h - MLP^2 can cut C along a thin band of headings from
+each ridge's tip, turning one way on each side of it: reports/lane_keeping/ (the same wall in two states) is
+certified at 96.0 % of its kernel, where this count gives 61 % (docs/training.md, "A smooth barrier can cut C").
 
     .venv/bin/python -m benchmarks.dubins_pieces
 """
@@ -103,8 +108,10 @@ def main() -> None:
         *[f"| {r['piece']} | {r['nodes_in_kernel']} | {r['converged']} | {r['seconds']} |" for r in rows], "",
         f"K_left ∪ K_right holds **{100 * share:.1f} %** of K's nodes ({outside} union nodes lie outside K: "
         "the grid's dissipation differs between the three solves).", "",
-        "**What the straight-wall lemma leaves to a smooth barrier** (module docstring; walls only, the corners and "
-        f"the disc left out, so an estimate, not a bound): about **{100 * ceiling['smooth_ceiling_share']:.1f} %** "
+        "**What the straight-wall lemma leaves to a smooth barrier whose set has no cut** (module docstring; walls "
+        "only, the corners and the disc left out, so an estimate, not a bound; a smooth barrier can cut its set and "
+        "do better, see the module docstring and reports/lane_keeping/): about "
+        f"**{100 * ceiling['smooth_ceiling_share']:.1f} %** "
         f"of K's {ceiling['kernel_nodes']} nodes (periodic slice counted once) for the best of the 16 choices of a "
         f"circulation sense per wall, {ceiling['senses']} (bottom, right, top, left; +1 counter-clockwise); "
         f"{100 * ceiling['counter_clockwise_share']:.1f} % with every wall counter-clockwise, "

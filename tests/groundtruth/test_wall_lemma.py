@@ -14,7 +14,7 @@ def _at(x, y, theta, senses, arena=4.0, radius=1.0):
 @pytest.mark.parametrize("theta, y, lost", [
     (-np.pi + 1e-9, 1.5, True),   # west along the bottom wall, against the counter-clockwise sense: 0 <= 1.5 < 2
     (-np.pi + 1e-9, 2.5, False),  # beyond R (1 - cos phi) = 2
-    (-3 * np.pi / 4, 0.5, True),  # R (1 + cos) = 0.29 <= 0.5 < R (1 - cos) = 1.71: the kernel keeps it, a smooth C not
+    (-3 * np.pi / 4, 0.5, True),  # R (1 + cos) = 0.29 <= 0.5 < R (1 - cos) = 1.71: the kernel keeps it, a C without a cut not
     (-3 * np.pi / 4, 0.2, False),  # below R (1 + cos): outside the kernel already, not counted as lost
     (-np.pi / 4, 0.5, False),     # toward the wall but with the sense: the kernel's own boundary is smooth there
     (3 * np.pi / 4, 0.5, False),  # away from the wall
