@@ -4,9 +4,9 @@ This is the worked example of docs/systems.md: a cart on a rail with viscous
 friction, p' = v, v' = -c v + u, pushed by a bounded force |u| <= u_max, that
 must stay in the box |p| <= p_max, |v| <= v_max.  Beside it: the same cart with two inputs in a hexagon
 (``damped_cart_polytope``), a jerk-limited triple integrator (3 states, ``triple_integrator``), a forced
-Van der Pol oscillator (``van_der_pol``) and a car keeping its lane (``lane_keeping``, heading periodic, with its
-kernel in closed form), the last three as a new user would try the defaults (docs/training.md, "Systems the
-catalog does not have").
+Van der Pol oscillator (``van_der_pol``), a car keeping its lane (``lane_keeping``, heading periodic, with its
+kernel in closed form) and the same car on a ring road (``ring_road``, 3 states, the same kernel), the last four as a
+new user would try the defaults (docs/training.md, "Systems the catalog does not have", "A smooth barrier can cut C").
 """
 
 from __future__ import annotations
@@ -162,6 +162,28 @@ def van_der_pol(mu: float = 1.0, u_max: float = 1.0, bound: float = 1.5, sharpne
     )
 
 
+def _lane_kernel(half_width: float, radius: float):
+    """The lane's viability kernel on points (N, 2) of (y, psi): inside the lane, and the wall ahead at least
+    R (1 - |cos psi|) away (turning parallel to it the shorter way at full rate)."""
+
+    def kernel(z: np.ndarray) -> np.ndarray:
+        z = np.atleast_2d(z)
+        y, s, c = z[:, 0], np.sin(z[:, 1]), np.abs(np.cos(z[:, 1]))
+        ahead = np.where(s > 0, half_width - y, np.where(s < 0, half_width + y, np.inf))  # distance to the wall ahead
+        return (np.abs(y) <= half_width) & (ahead >= radius * (1 - c))
+
+    return kernel
+
+
+def _lane_checked(speed: float, u_max: float, half_width: float, name: str) -> float:
+    """The turning radius, or ValueError for settings the closed-form kernel does not cover."""
+    if not (speed > 0 and u_max > 0 and half_width > 0):
+        raise ValueError(f"{name} needs positive speed, u_max and half_width")
+    if speed / u_max > 2 * half_width:
+        raise ValueError(f"{name}'s closed-form kernel needs the turning radius speed / u_max <= 2 half_width")
+    return speed / u_max
+
+
 def lane_keeping(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0,
                  sharpness: float = 20.0) -> ControlAffineSystem:
     """Return a car keeping its lane: y' = v sin(psi), psi' = u, |u| <= u_max, S = {|y| <= w}, the heading periodic.
@@ -172,22 +194,12 @@ def lane_keeping(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0
     the wall ahead is at least R (1 - |cos psi|)}; area 4 pi w - 2 R (pi - 2) (for R <= 2 w).  Its boundary has a
     ridge at the heading straight at each wall, where both turning directions are equally good.
     """
-    if not (speed > 0 and u_max > 0 and half_width > 0):
-        raise ValueError("lane_keeping needs positive speed, u_max and half_width")
-    radius = speed / u_max
-    if radius > 2 * half_width:
-        raise ValueError("lane_keeping's closed-form kernel needs the turning radius speed / u_max <= 2 half_width")
+    radius = _lane_checked(speed, u_max, half_width, "lane_keeping")
     x = ca.SX.sym("x", 2)
     h = soft_min(box_constraints(x, [-half_width], [half_width], [0]), sharpness)
 
     def true_safe(z: np.ndarray) -> np.ndarray:
         return np.abs(np.atleast_2d(z)[:, 0]) <= half_width
-
-    def kernel(z: np.ndarray) -> np.ndarray:
-        z = np.atleast_2d(z)
-        y, s, c = z[:, 0], np.sin(z[:, 1]), np.abs(np.cos(z[:, 1]))
-        ahead = np.where(s > 0, half_width - y, np.where(s < 0, half_width + y, np.inf))  # distance to the wall ahead
-        return true_safe(z) & (ahead >= radius * (1 - c))
 
     return ControlAffineSystem(
         name="lane_keeping",
@@ -205,9 +217,46 @@ def lane_keeping(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0
                 "sharpness": float(sharpness)},
         safe_set=f"|y| <= {half_width}",
         true_safe=true_safe,
-        kernel=kernel,
+        kernel=_lane_kernel(half_width, radius),
         kernel_area=float(4 * np.pi * half_width - 2 * radius * (np.pi - 2)),
         kernel_description="turning parallel to the wall ahead the shorter way: its distance >= R (1 - |cos psi|)",
         safe_box=((-half_width, -np.pi), (half_width, np.pi)),
         notes="the Dubins car's wall in two states (docs/training.md)",
+    )
+
+
+def ring_road(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0,
+              sharpness: float = 20.0) -> ControlAffineSystem:
+    """Return the lane-keeping car on a ring road: s' = v cos(psi), y' = v sin(psi), psi' = u, S = {|y| <= w}.
+
+    The position s along the road is periodic (X spans 2 pi of it) and enters neither h nor the dynamics of y and psi,
+    so the kernel is the lane's (``lane_keeping``) at every s, volume 2 pi times its area.  A 3-state system with a
+    kernel in closed form whose every slice the 2-D learner certifies, and which the defaults do not (docs/training.md,
+    "A smooth barrier can cut C").
+    """
+    radius = _lane_checked(speed, u_max, half_width, "ring_road")
+    x = ca.SX.sym("x", 3)
+    h = soft_min(box_constraints(x, [-half_width], [half_width], [1]), sharpness)
+    lane = _lane_kernel(half_width, radius)
+    return ControlAffineSystem(
+        name="ring_road",
+        x=x,
+        f=ca.vertcat(speed * ca.cos(x[2]), speed * ca.sin(x[2]), 0),
+        g=ca.vertcat(0, 0, 1),
+        h=h,
+        state_lo=(-np.pi, -1.25 * half_width, -np.pi),
+        state_hi=(np.pi, 1.25 * half_width, np.pi),
+        inputs=InputPolytope.box([-u_max], [u_max]),
+        state_names=("s", "y", "psi"),
+        input_names=("u",),
+        periodic=(True, False, True),
+        params={"speed": float(speed), "u_max": float(u_max), "half_width": float(half_width),
+                "sharpness": float(sharpness)},
+        safe_set=f"|y| <= {half_width}",
+        true_safe=lambda z: np.abs(np.atleast_2d(z)[:, 1]) <= half_width,
+        kernel=lambda z: lane(np.atleast_2d(z)[:, 1:]),
+        kernel_area=float(2 * np.pi * (4 * np.pi * half_width - 2 * radius * (np.pi - 2))),
+        kernel_description="the lane's kernel at every position s along the ring",
+        safe_box=((-np.pi, -half_width, -np.pi), (np.pi, half_width, np.pi)),
+        notes="the lane-keeping car with its position along a ring road (docs/training.md)",
     )

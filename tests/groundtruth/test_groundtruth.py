@@ -257,6 +257,19 @@ def test_hj_lane_keeping_agrees_with_its_closed_form_kernel(hj_cache):
 
 
 @needs_hj
+def test_hj_ring_road_agrees_with_its_closed_form_kernel(hj_cache):
+    """Three states, two of them periodic (the ring road of examples.user_systems): the HJ kernel on 41^3 nodes is
+    the lane's closed-form kernel at every position along the ring."""
+    system = get_system("examples.user_systems:ring_road")
+    gt = hj_ground_truth(system, (41, 41, 41), cache_dir=hj_cache)
+    assert gt.info["converged"] and gt.periodic == (True, False, True)
+    assert gt.area() == pytest.approx(system.kernel_area, rel=1e-2)
+    cov = coverage_and_leak(indicator(system), gt, 100)
+    # Measured: 0.7 % of the kernel's volume in one and not the other at 41^3 (the grid's dissipation at the tips).
+    assert (cov.area_k - cov.area_intersection) + cov.leak < 2e-2 * system.kernel_area
+
+
+@needs_hj
 def test_hj_cache_hit_does_not_recompute(hj_double_integrator, hj_cache):
     again = hj_ground_truth(get_system("double_integrator"), (121, 121), cache_dir=hj_cache)
     assert again.info["from_cache"] and not hj_double_integrator.info["from_cache"]
