@@ -55,6 +55,10 @@ class TrainConfig:
     hard_exit_weight: float = 0.2  # the same at the hard set (the loop's counterexamples): fix them by raising c first
     lr: float = 1e-2
     init_scale: float = 3.0  # first-layer weights x this at initialization: features sharp enough for C's edge
+    # First-layer weights on the states that can never affect h (outside ControlAffineSystem.relevant_states) start
+    # at zero: a random start on such a state's drift is a violation no input can offset (docs/training.md, the ring
+    # road: 36 % of its kernel with a random start, 96 % from zero).  Every catalog system has all states relevant.
+    zero_unreached: bool = True
     lr_final_factor: float = 0.1  # the learning rate decays linearly to lr * this over the run
     lambda_feas: float = 10.0
     lambda_vol: float = 1.0

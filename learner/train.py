@@ -22,6 +22,7 @@ from learner.pareto import REGION_CODES, pareto_direction
 from learner.rate import default_gamma
 from learner.sampling import SafeSetPool, boundary_points
 from pcbf_verify.barrier import Alpha, NeuralBarrier
+from pcbf_verify.ops.network import feature_columns
 from pcbf_verify.errors import InputError
 from pcbf_verify.systems.base import ControlAffineSystem
 
@@ -59,13 +60,20 @@ def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarr
     must follow the kernel's boundary within a few hundredths of the state range, and
     Adam (steps of about lr per weight) takes most of the run to grow weights that far
     from the default scale (measured: 3x gives 92% instead of 89% of the double
-    integrator's kernel at equal iterations, see docs/training.md).
+    integrator's kernel at equal iterations, see docs/training.md).  Its weights on states that can never affect h
+    (outside ``system.relevant_states``) start at zero (``config.zero_unreached``): the ring road's position along
+    the road, whose random start collapsed training (docs/training.md, "A smooth barrier can cut C").
     """
     gamma = default_gamma(system) if config.gamma == "rate" else config.gamma
     barrier = NeuralBarrier(system, hidden=config.hidden, activation=config.activation, alpha=Alpha(gamma),
                             output=config.output)
     with torch.no_grad():
         barrier.mlp.layers[0].weight.mul_(config.init_scale)
+        if config.zero_unreached:
+            relevant = set(system.relevant_states)
+            for i, columns in enumerate(feature_columns(barrier.periodic)):
+                if i not in relevant:
+                    barrier.mlp.layers[0].weight[:, columns] = 0.0
         barrier.mlp.layers[-1].weight.mul_(0.1)
         if config.output == "softplus":  # softplus(b) = output_start: MLP starts small and positive everywhere
             barrier.mlp.layers[-1].bias.fill_(math.log(math.expm1(config.output_start)))

@@ -53,6 +53,16 @@ def feature_count(periodic: tuple[bool, ...]) -> int:
     return sum(2 if p else 1 for p in periodic)
 
 
+def feature_columns(periodic: tuple[bool, ...]) -> list[list[int]]:
+    """Per state, the columns of the network input it feeds (the layout of every ``features_*`` form)."""
+    columns, j = [], 0
+    for p in periodic:
+        width = 2 if p else 1
+        columns.append(list(range(j, j + width)))
+        j += width
+    return columns
+
+
 # ---------------------------------------------------------------- torch
 
 

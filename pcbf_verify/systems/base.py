@@ -211,6 +211,27 @@ class ControlAffineSystem:
         return ca.densify(ca.gradient(self.h, self.x))
 
     @cached_property
+    def relevant_states(self) -> tuple[int, ...]:
+        """The states that can ever affect h along a trajectory: those h depends on, and every state that the
+        dynamics (f and g) of a relevant state depend on, to the closure (structurally, on the CasADi graph).
+
+        A state outside them (e.g. the position along a ring road whose safe set is lateral) changes neither h
+        nor what the input can do about it, so the viability kernel does not depend on it.
+        """
+        x, n = self.x, self.n
+
+        def depends(expr, j: int) -> bool:
+            return bool(ca.depends_on(expr, x[j]))
+
+        relevant = {j for j in range(n) if depends(self.h, j)}
+        while True:
+            rows = [ca.horzcat(self.f[i], self.g[i, :]) for i in sorted(relevant)]
+            reached = {j for j in range(n) for row in rows if depends(row, j)}
+            if reached <= relevant:
+                return tuple(sorted(relevant))
+            relevant |= reached
+
+    @cached_property
     def function(self) -> ca.Function:
         """CasADi function x -> (f, g, h, grad h), all dense."""
         return ca.Function(

@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from pcbf_verify.errors import InputError
-from pcbf_verify.systems import CATALOG, InputPolytope, get_system, soft_max, soft_min
+from pcbf_verify.systems import CATALOG, ControlAffineSystem, InputPolytope, box_constraints, get_system, soft_max, soft_min
 from tests.helpers import braking_stays_safe
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -125,6 +125,34 @@ def test_quadrotor_structure_and_hand_values():
     heavy = get_system("quadrotor", {"mass": 2.0}).evaluate(state[None])
     np.testing.assert_allclose(heavy["g"][0][3:6, 0], expected_g[3:6, 0] / 2, rtol=1e-14)
     np.testing.assert_allclose(heavy["f"][0], f, rtol=1e-15)
+
+
+def _chain(f_rows, h_of, n=4):
+    """A 4-state system x' = f(x) + e_3 u with h from the states ``h_of``; f rows as functions of the symbol x."""
+    x = ca.SX.sym("x", n)
+    return ControlAffineSystem(
+        name="chain", x=x, f=ca.vertcat(*[row(x) for row in f_rows]), g=ca.vertcat(0, 0, 0, 1),
+        h=soft_min(box_constraints(x, [-1.0] * len(h_of), [1.0] * len(h_of), list(h_of)), 20.0),
+        state_lo=(-2.0,) * n, state_hi=(2.0,) * n, inputs=InputPolytope.box([-1.0], [1.0]),
+        state_names=tuple(f"x{i}" for i in range(n)), input_names=("u",))
+
+
+def test_relevant_states_are_the_closure_of_h_under_the_dynamics():
+    """h on x0; x0' = x1; x1' = x3; x2' = x0 (x2 is driven by x0 but drives nothing h sees); x3' = u."""
+    system = _chain([lambda x: x[1], lambda x: x[3], lambda x: x[0], lambda x: 0], h_of=[0])
+    assert system.relevant_states == (0, 1, 3)
+    # g counts as well as f: x1' = x2 * u would make x2 relevant.
+    x = ca.SX.sym("x", 3)
+    through_g = ControlAffineSystem(
+        name="through_g", x=x, f=ca.vertcat(x[1], 0, 0), g=ca.vertcat(0, x[2], 0), h=soft_min(
+            box_constraints(x, [-1.0], [1.0], [0]), 20.0), state_lo=(-2.0,) * 3, state_hi=(2.0,) * 3,
+        inputs=InputPolytope.box([-1.0], [1.0]), state_names=("a", "b", "c"), input_names=("u",))
+    assert through_g.relevant_states == (0, 1, 2)
+    assert get_system("dubins_car").relevant_states == (0, 1, 2)
+    assert get_system("examples.user_systems:ring_road").relevant_states == (1, 2)
+    for name in CATALOG:
+        system = get_system(name)
+        assert system.relevant_states == tuple(range(system.n)), name
 
 
 def test_grad_h_matches_finite_differences():

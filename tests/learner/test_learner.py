@@ -80,6 +80,26 @@ def test_neighbourhood_clouds_wrap_periodic_states_and_clip_the_others():
     assert np.array_equal(cloud[0], centre)  # the point itself comes first, unchanged
 
 
+def test_first_layer_starts_at_zero_on_states_that_never_reach_h_only():
+    """The ring road's position along the road (periodic: its sin and cos columns) starts at zero weight; every other
+    column, and every column of a system whose states all reach h, keeps its random start (the same draws)."""
+    ring = get_system("examples.user_systems:ring_road")
+    assert ring.relevant_states == (1, 2)
+    torch.manual_seed(0)
+    zeroed = make_barrier(ring, TrainConfig(hidden=(8,))).mlp.layers[0].weight.detach()
+    torch.manual_seed(0)
+    plain = make_barrier(ring, TrainConfig(hidden=(8,), zero_unreached=False)).mlp.layers[0].weight.detach()
+    assert zeroed.shape == (8, 5)  # sin s, cos s, y, sin psi, cos psi
+    assert torch.all(zeroed[:, :2] == 0) and torch.all(plain[:, :2] != 0)
+    assert torch.equal(zeroed[:, 2:], plain[:, 2:])
+    dubins = get_system("dubins_car")
+    torch.manual_seed(0)
+    a = make_barrier(dubins, TrainConfig(hidden=(8,))).mlp.layers[0].weight.detach()
+    torch.manual_seed(0)
+    b = make_barrier(dubins, TrainConfig(hidden=(8,), zero_unreached=False)).mlp.layers[0].weight.detach()
+    assert torch.equal(a, b) and torch.all(a != 0)
+
+
 def test_same_seed_same_weights_and_different_seed_differs():
     system = get_system("double_integrator")
     a, _ = train(system, TrainConfig(seed=5, **SMALL))
