@@ -1,9 +1,10 @@
-"""The committed lane-keeping report (reports/lane_keeping/): a sound certificate of a learned set of a periodic
-2-state system whose kernel has ridges, held to the kernel's closed form.
+"""The committed lane reports (reports/lane_keeping/, reports/ring_road/): sound certificates of learned sets of a
+periodic 2-state system whose kernel has ridges and of the same lane on a ring road (3 states), held to the kernels'
+closed form.
 
 Checked independently of the prover: the condition at points of C from torch's autograd (uniform in X and just inside
-the boundary of C), C inside the closed-form kernel, and C holding states on both sides of a ridge's tip that no
-barrier without a cut could hold together (docs/training.md, "A smooth barrier can cut C").
+the boundary of C), C inside the closed-form kernel, and (the lane) C holding states on both sides of a ridge's tip
+that no barrier without a cut could hold together (docs/training.md, "A smooth barrier can cut C").
 """
 
 import hashlib
@@ -11,37 +12,45 @@ import json
 from pathlib import Path
 
 import numpy as np
+import pytest
 from scipy import ndimage
 
 from certify.certificate import certificate_errors
 from pcbf_verify.checkpoint import load_model
 from tests.helpers import condition_by_autograd, points_of_c_and_its_boundary
 
-REPORT = Path(__file__).resolve().parents[2] / "reports" / "lane_keeping"
+REPORTS = Path(__file__).resolve().parents[2] / "reports"
+REPORT = REPORTS / "lane_keeping"
 SYSTEM = "examples.user_systems:lane_keeping"
 
 
-def test_the_committed_lane_keeping_report_is_a_sound_certificate_inside_the_closed_form_kernel():
-    cert = json.loads((REPORT / "certificate.json").read_text())
+@pytest.mark.parametrize("name, n, periodic, coverage", [
+    ("lane_keeping", 2, (False, True), 0.95),
+    ("ring_road", 3, (True, False, True), 0.90),
+])
+def test_the_committed_lane_report_is_a_sound_certificate_inside_the_closed_form_kernel(name, n, periodic, coverage):
+    report = REPORTS / name
+    cert = json.loads((report / "certificate.json").read_text())
     assert certificate_errors(cert) == []
     assert (cert["verdict"], cert["level"], cert["exit_code"]) == ("certified", "sound", 0)
-    assert cert["model"]["sha256"] == hashlib.sha256((REPORT / "model.pt").read_bytes()).hexdigest()
+    assert cert["model"]["sha256"] == hashlib.sha256((report / "model.pt").read_bytes()).hexdigest()
     checks = {c["name"]: c for c in cert["checks"]}
     assert checks["proof"]["status"] == "passed" and checks["proof"]["figures"]["undecided_boxes"] == 0
     assert checks["edge"]["status"] == "passed"
-    barrier = load_model(REPORT / "model.pt", system=SYSTEM).barrier
+    barrier = load_model(report / "model.pt", system=f"examples.user_systems:{name}").barrier
     system = barrier.system
-    assert system.n == 2 and system.periodic == (False, True)
+    assert system.n == n and system.periodic == periodic
     points = points_of_c_and_its_boundary(barrier, 200_000)
     assert len(points) > 100_000
     assert np.all(system.in_kernel(points))  # C inside the closed-form kernel: no point of C is doomed
     h_theta, c = condition_by_autograd(barrier, points)
     assert np.all(h_theta >= -1e-12)
     assert c.min() >= 0, c.min()
-    # Coverage from uniform samples of X against the closed form (the report's 96.0 % came from its 10^6-point grid).
+    # Coverage from uniform samples of X against the closed form (the reports' 96.0 % and 91.9 % came from their
+    # 10^6-point grids).
     x = system.sample_box(np.random.default_rng(1), 400_000)
     kernel, in_c = system.in_kernel(x), barrier.h(x) >= 0
-    assert np.all(kernel[in_c]) and np.mean(in_c[kernel]) > 0.95
+    assert np.all(kernel[in_c]) and np.mean(in_c[kernel]) > coverage
 
 
 def _component_labels(mask: np.ndarray) -> np.ndarray:

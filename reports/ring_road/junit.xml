@@ -1,0 +1,33 @@
+<?xml version='1.0' encoding='utf-8'?>
+<testsuites name="pcbf-certify" tests="5" failures="0" errors="0" skipped="0" time="86.046">
+  <testsuite name="pcbf-certify examples.user_systems:ring_road" tests="5" failures="0" errors="0" skipped="0" time="86.046" timestamp="2026-12-24T21:56:50Z">
+    <properties>
+      <property name="verdict" value="certified" />
+      <property name="level" value="sound" />
+      <property name="exit_code" value="0" />
+      <property name="margin" value="0.0" />
+      <property name="model_sha256" value="7de94b9f18b0d92f785d0967892aa95623599b39f70ce73d84a835e103081fd9" />
+      <property name="system_fingerprint" value="d60ec4140a572e698ab6519b24ea5bf21d7ddeb3c4fc9919bbed34460e2932cf" />
+    </properties>
+    <testcase classname="pcbf_certify.ring_road" name="grid" time="0.931">
+      <system-out>passed: no violation on 1000000 points (752864 in C); min c = 0.04629
+figures: {"area_C": 59.44375878257392, "area_S": 78.95683520871489, "area_h": 78.95683520871489, "box": {"hi": [3.141592653589793, 1.0, 3.141592653589793], "lo": [-3.141592653589793, -1.0, -3.141592653589793]}, "cell_volume": 7.895683520871489e-05, "clusters": [], "clusters_total": 0, "coverage": 0.9190234375, "evaluations": {"condition": 752864, "network": 1000000, "outside_by_h": 0}, "kernel_area": 64.61115883307578, "kernel_area_grid": 64.68143940297924, "layout": "grid", "leak": 0.0, "margin": 0.0, "min_margin": 0.046285243507763085, "non_finite": 0, "points": 1000000, "points_in_C": 752864, "rechecked": 0, "resolution": [100, 100, 100], "violation_fraction": 0.0, "violations": 0, "worst_points": [{"x": [-0.5340707511102645, 0.69, 2.7331856086231205]}, {"x": [-0.6597344572538564, 0.69, 2.7331856086231205]}, {"x": [-0.34557519189487707, 0.69, 2.7331856086231205]}, {"x": [-0.7853981633974483, 0.69, 2.7331856086231205]}, {"x": [-0.5340707511102645, 0.75, 2.796017461694916]}, {"x": [-0.6597344572538564, 0.75, 2.796017461694916]}, {"x": [-0.34557519189487707, 0.75, 2.796017461694916]}, {"x": [-0.7853981633974483, 0.75, 2.796017461694916]}, {"x": [-0.15707963267948966, 0.69, 2.7331856086231205]}, {"x": [-0.5340707511102645, 0.6499999999999999, 2.670353755551324]}]}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.ring_road" name="nlp" time="1.106">
+      <system-out>passed: no counterexample from 100 starts (3 failed solves); best t* = 0.04621
+figures: {"best_t": 0.04620952044685851, "best_x": [-0.5423119552998581, 0.703572746955504, 2.745925374158446], "build_seconds": 0.07582472001377027, "candidates": 0, "failed_solves": 3, "margin": 0.0, "rechecked": 0, "return_statuses": {"Infeasible_Problem_Detected": 2, "Maximum_Iterations_Exceeded": 1, "Solve_Succeeded": 97}, "seconds_per_start": 0.010249381659959908, "seeded_starts": 50, "starts": 100}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.ring_road" name="proof" time="83.806">
+      <system-out>passed: proved on C: c &gt;= 4.374e-07 (margin 0), 85633 boxes, rounding accounted
+figures: {"boxes_evaluated": 85633, "boxes_per_second": 1021.795655827809, "c_lower_bound": 4.374245331575931e-07, "hessian_mean_value": false, "level": 0.0, "linear_bounds": true, "margin": 0.0, "max_depth": 10, "mean_value_form": true, "outside_boxes": 8134, "outside_volume": 36.480650561618035, "proved_boxes": 64363, "proved_volume": 62.215393449275716, "second_order_form": true, "split_rule": "gap", "state_volume": 98.69604401089376, "stopped_by": "done", "undecided": [], "undecided_boxes": 0, "undecided_volume": 0.0}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.ring_road" name="edge" time="0.041">
+      <system-out>passed: h_theta &lt; 0 on all 2 faces of X (ub -0.25), 128 boxes
+figures: {"boxes_evaluated": 128, "faces": [{"boxes": 64, "coordinate": "y", "side": "lo", "status": "proved", "value": -1.25}, {"boxes": 64, "coordinate": "y", "side": "hi", "status": "proved", "value": 1.25}], "h_theta_upper_bound": -0.2499999999999993, "level": 0.0, "undecided": [], "undecided_boxes": 0}</system-out>
+    </testcase>
+    <testcase classname="pcbf_certify.ring_road" name="emptiness" time="0.110">
+      <system-out>passed: C is non-empty: 115 re-checked point(s) with h_theta &gt;= 0 (best h_theta = 0.9653 from monte_carlo); vol(C) ~ 59.44 (60.23% of X, grid)
+figures: {"h_theta_upper_bound": null, "interval": null, "ipopt": null, "max_h_theta_at": [-1.0533512661547202, -0.00023597989969492694, 3.028269814569658], "max_h_theta_found": 0.9653418287271559, "max_h_theta_source": "monte_carlo", "min_volume": 0.0, "min_volume_unit": "fraction of vol(X)", "nonempty": true, "points_by_source": {"grid": 50, "monte_carlo": 64, "nlp": 1}, "points_found": 115, "proved_empty": false, "reason": "nonempty", "state_volume": 98.69604401089357, "volume": {"basis": "grid", "confidence": null, "fraction": 0.6022912000000002, "interval": null, "method": "cell centres of a 100 x 100 x 100 grid over [-3.14159, 3.14159] x [-1, 1] x [-3.14159, 3.14159]: points of C times the cell volume", "points": 1000000, "points_in_C": 752864, "volume": 59.44375878257392}, "volume_estimates": [{"basis": "grid", "confidence": null, "fraction": 0.6022912000000002, "interval": null, "method": "cell centres of a 100 x 100 x 100 grid over [-3.14159, 3.14159] x [-1, 1] x [-3.14159, 3.14159]: points of C times the cell volume", "points": 1000000, "points_in_C": 752864, "volume": 59.44375878257392}, {"basis": "monte_carlo", "confidence": 0.999999, "fraction": 0.6029680000000001, "interval": [0.5975994406087887, 0.6082703835136596], "method": "100000 i.i.d. uniform points of the box [-3.14159, 3.14159] x [-1, 1] x [-3.14159, 3.14159] (which holds C), h_theta in float64; Clopper-Pearson interval", "points": 100000, "points_in_C": 75371, "volume": 59.51055626516048}], "witnesses": [{"h_theta": 0.9653418287271559, "source": "monte_carlo", "x": [-1.0533512661547202, -0.00023597989969492694, 3.028269814569658]}, {"h_theta": 0.9653412219459029, "source": "monte_carlo", "x": [0.6482183144690792, 0.0003715856927748451, -2.706429914905374]}, {"h_theta": 0.9653358645001754, "source": "monte_carlo", "x": [-1.4035466456317534, -0.0005230159822726677, -3.0346844505243102]}, {"h_theta": 0.9653351469277192, "source": "monte_carlo", "x": [0.8865240853044245, 0.0008098961448679276, -2.6935408624804555]}, {"h_theta": 0.9653340740699522, "source": "monte_carlo", "x": [-0.970261855448209, 0.0001419314665391802, -3.0387873602702493]}]}</system-out>
+    </testcase>
+  </testsuite>
+</testsuites>
