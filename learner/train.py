@@ -22,8 +22,8 @@ from learner.pareto import REGION_CODES, pareto_direction
 from learner.rate import default_gamma
 from learner.sampling import SafeSetPool, boundary_points
 from pcbf_verify.barrier import Alpha, NeuralBarrier
-from pcbf_verify.ops.network import feature_columns
 from pcbf_verify.errors import InputError
+from pcbf_verify.ops.network import feature_columns
 from pcbf_verify.systems.base import ControlAffineSystem
 
 # The configuration and the history live in learner.config; they are offered here too, where callers look for them.

@@ -12,7 +12,15 @@ import numpy as np
 import pytest
 
 from pcbf_verify.errors import InputError
-from pcbf_verify.systems import CATALOG, ControlAffineSystem, InputPolytope, box_constraints, get_system, soft_max, soft_min
+from pcbf_verify.systems import (
+    CATALOG,
+    ControlAffineSystem,
+    InputPolytope,
+    box_constraints,
+    get_system,
+    soft_max,
+    soft_min,
+)
 from tests.helpers import braking_stays_safe
 
 ROOT = Path(__file__).resolve().parents[2]
