@@ -20,7 +20,7 @@ import torch
 
 from pcbf_verify.barrier import ACTIVATIONS, Alpha, Barrier, NeuralBarrier
 from pcbf_verify.errors import InputError
-from pcbf_verify.ops.network import OUTPUTS
+from pcbf_verify.ops.network import OUTPUTS, feature_count
 from pcbf_verify.polynomial import MAX_DEGREE, MAX_TERMS, FeatureMap, PolynomialBarrier
 from pcbf_verify.systems import ControlAffineSystem, get_system
 from pcbf_verify.untrusted import MAPPING_TYPES, SEQUENCE_TYPES, check_plain, fail, read_payload, show
@@ -306,7 +306,7 @@ def _architecture(path, payload, built: ControlAffineSystem):
         fail(path, f"architecture.periodic must be a list of {built.n} booleans (true/false), not {show(periodic)}")
     if periodic != [bool(p) for p in built.periodic]:
         fail(path, "architecture.periodic disagrees with the system")
-    in_features = sum(2 if p else 1 for p in built.periodic)
+    in_features = feature_count(built.periodic)
     if type(arch["in_features"]) is not int or arch["in_features"] != in_features:
         fail(path, f"architecture.in_features is {show(arch['in_features'])}, the system's features need {in_features}")
     features = arch["features"]

@@ -32,7 +32,7 @@ from pcbf_verify.app.progress import make_progress
 from pcbf_verify.app.sos_loop import run_sos
 from pcbf_verify.checkpoint import MAX_LAYERS, MAX_PARAMETERS, MAX_WIDTH, save_model
 from pcbf_verify.errors import InputError
-from pcbf_verify.ops.network import OUTPUTS
+from pcbf_verify.ops.network import OUTPUTS, feature_count
 from pcbf_verify.systems import CATALOG, get_system
 
 EPILOG = """\
@@ -290,7 +290,7 @@ def _config_from_args(args):
 
 def _check_network(system, config) -> None:
     """Refuse, before training, a network the model file cannot hold, or a safe set with no sample to train on."""
-    in_features = sum(2 if p else 1 for p in system.periodic)  # as NeuralBarrier: sin and cos of a periodic state
+    in_features = feature_count(system.periodic)  # as NeuralBarrier: sin and cos of a periodic state
     sizes = [in_features, *config.hidden, 1]
     parameters = sum((a + 1) * b for a, b in zip(sizes[:-1], sizes[1:]))
     if parameters > MAX_PARAMETERS:
