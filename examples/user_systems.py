@@ -231,8 +231,8 @@ def ring_road(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0,
 
     The position s along the road is periodic (X spans 2 pi of it) and enters neither h nor the dynamics of y and psi,
     so the kernel is the lane's (``lane_keeping``) at every s, volume 2 pi times its area.  A 3-state system with a
-    kernel in closed form whose every slice the 2-D learner certifies, and which the defaults do not (docs/training.md,
-    "A smooth barrier can cut C").
+    kernel in closed form whose every slice the 2-D learner certifies; the defaults certify it since the network's
+    weights on s (outside ``relevant_states``) start at zero (docs/training.md, "A smooth barrier can cut C").
     """
     radius = _lane_checked(speed, u_max, half_width, "ring_road")
     x = ca.SX.sym("x", 3)
