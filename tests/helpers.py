@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import datetime
+import hashlib
+import json
 import math
 import platform
 import socket
@@ -14,6 +16,7 @@ import numpy as np
 import torch
 
 import pcbf_verify
+from certify.certificate import certificate_errors
 from certify.results import CheckResult, Counterexample
 from pcbf_verify.systems import get_system
 from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope, box_constraints, soft_min
@@ -224,3 +227,15 @@ def condition_by_autograd(barrier, points: np.ndarray) -> tuple[np.ndarray, np.n
     xdot = sv["f"][:, None, :] + np.einsum("nim,vm->nvi", sv["g"], system.inputs.vertices)
     c = np.max(np.einsum("ni,nvi->nv", grad, xdot), axis=1) + barrier.alpha.gamma * h_theta
     return h_theta, c
+
+
+def assert_sound_committed_report(report) -> None:
+    """A committed report folder holds a valid certificate, certified at level sound for its own model.pt, with the
+    proof and the edge rule passed and no box undecided."""
+    cert = json.loads((report / "certificate.json").read_text())
+    assert certificate_errors(cert) == []
+    assert (cert["verdict"], cert["level"], cert["exit_code"]) == ("certified", "sound", 0)
+    assert cert["model"]["sha256"] == hashlib.sha256((report / "model.pt").read_bytes()).hexdigest()
+    checks = {c["name"]: c for c in cert["checks"]}
+    assert checks["proof"]["status"] == "passed" and checks["proof"]["figures"]["undecided_boxes"] == 0
+    assert checks["edge"]["status"] == "passed"

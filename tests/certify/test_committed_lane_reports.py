@@ -7,17 +7,14 @@ the boundary of C), C inside the closed-form kernel, and (the lane) C holding st
 that no barrier without a cut could hold together (docs/training.md, "A smooth barrier can cut C").
 """
 
-import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy import ndimage
 
-from certify.certificate import certificate_errors
 from pcbf_verify.checkpoint import load_model
-from tests.helpers import condition_by_autograd, points_of_c_and_its_boundary
+from tests.helpers import assert_sound_committed_report, condition_by_autograd, points_of_c_and_its_boundary
 
 REPORTS = Path(__file__).resolve().parents[2] / "reports"
 REPORT = REPORTS / "lane_keeping"
@@ -30,13 +27,7 @@ SYSTEM = "examples.user_systems:lane_keeping"
 ])
 def test_the_committed_lane_report_is_a_sound_certificate_inside_the_closed_form_kernel(name, n, periodic, coverage):
     report = REPORTS / name
-    cert = json.loads((report / "certificate.json").read_text())
-    assert certificate_errors(cert) == []
-    assert (cert["verdict"], cert["level"], cert["exit_code"]) == ("certified", "sound", 0)
-    assert cert["model"]["sha256"] == hashlib.sha256((report / "model.pt").read_bytes()).hexdigest()
-    checks = {c["name"]: c for c in cert["checks"]}
-    assert checks["proof"]["status"] == "passed" and checks["proof"]["figures"]["undecided_boxes"] == 0
-    assert checks["edge"]["status"] == "passed"
+    assert_sound_committed_report(report)
     barrier = load_model(report / "model.pt", system=f"examples.user_systems:{name}").barrier
     system = barrier.system
     assert system.n == n and system.periodic == periodic

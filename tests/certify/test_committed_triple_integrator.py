@@ -5,28 +5,19 @@ Checked against the model file independently of the prover: the condition at poi
 violations live; and C inside S by the system's own indicator.
 """
 
-import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
 
-from certify.certificate import certificate_errors
 from pcbf_verify.checkpoint import load_model
-from tests.helpers import condition_by_autograd, points_of_c_and_its_boundary
+from tests.helpers import assert_sound_committed_report, condition_by_autograd, points_of_c_and_its_boundary
 
 REPORT = Path(__file__).resolve().parents[2] / "reports" / "triple_integrator"
 SYSTEM = "examples.user_systems:triple_integrator"
 
 
 def test_the_committed_triple_integrator_report_is_a_sound_certificate():
-    cert = json.loads((REPORT / "certificate.json").read_text())
-    assert certificate_errors(cert) == []
-    assert (cert["verdict"], cert["level"], cert["exit_code"]) == ("certified", "sound", 0)
-    assert cert["model"]["sha256"] == hashlib.sha256((REPORT / "model.pt").read_bytes()).hexdigest()
-    checks = {c["name"]: c for c in cert["checks"]}
-    assert checks["proof"]["status"] == "passed" and checks["proof"]["figures"]["undecided_boxes"] == 0
-    assert checks["edge"]["status"] == "passed"
+    assert_sound_committed_report(REPORT)
     barrier = load_model(REPORT / "model.pt", system=SYSTEM).barrier
     system = barrier.system
     assert system.n == 3 and system.name == "triple_integrator"
