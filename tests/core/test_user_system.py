@@ -201,12 +201,16 @@ def test_any_system_name_builds_its_casadi_functions(name):
 def _drift_by_hand(name: str, x: np.ndarray) -> list[float]:
     if name == "triple_integrator":  # p' = v, v' = a, a' = u
         return [x[1], x[2], 0.0]
+    if name in ("walled_arena", "round_arena"):  # the Dubins car at speed 1
+        return [np.cos(x[2]), np.sin(x[2]), 0.0]
     return [x[1], -x[0] + (1 - x[0] ** 2) * x[1]]  # Van der Pol, mu = 1
 
 
 @pytest.mark.parametrize("ref, point", [
     ("examples.user_systems:triple_integrator", [0.999, 0.5, 0.0]),  # at the wall p = 1, moving out
     ("examples.user_systems:van_der_pol", [1.499, 0.5]),  # at the face x1 = 1.5, moving out
+    ("examples.user_systems:walled_arena", [3.999, 2.0, 0.0]),  # at the east wall, heading east
+    ("examples.user_systems:round_arena", [1.999, 0.0, 0.0]),  # at the round wall, heading out
 ])
 def test_the_3d_and_nonlinear_examples_have_their_dynamics_and_a_safe_set_that_is_not_invariant(ref, point):
     """The examples of docs/training.md ("Systems the catalog does not have"): S itself violates the condition at a
@@ -224,3 +228,14 @@ def test_the_3d_and_nonlinear_examples_have_their_dynamics_and_a_safe_set_that_i
     assert best < -0.1  # max over U of dh/dt + h < 0: S is not invariant here
     corners = np.array(np.meshgrid(*zip(system.lo, system.hi))).reshape(system.n, -1).T
     assert np.all(system.evaluate(corners)["h"] < 0)
+
+
+@pytest.mark.parametrize("ref", ["examples.user_systems:walled_arena", "examples.user_systems:round_arena"])
+def test_the_arenas_h_lies_inside_their_safe_set(ref):
+    """The Dubins car's arenas (benchmarks/dubins_walls.py): {h >= 0} inside the stated S, every state relevant."""
+    system = get_system(ref)
+    x = system.lo + (system.hi - system.lo) * np.random.default_rng(0).random((20_000, 3))
+    inside = system.evaluate(x)["h"] >= 0
+    assert inside.mean() > 0.5
+    assert np.all(system.true_safe(x[inside]))
+    assert system.relevant_states == (0, 1, 2)
