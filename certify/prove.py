@@ -266,7 +266,7 @@ def prove(
     return CheckResult(
         name="proof",
         status=_status(search, figures),
-        summary=_summary(search, figures),
+        summary=_summary(search, figures, _tight_range(barrier, artifacts["undecided"], figures)),
         seconds=search.seconds,
         figures=figures,
         counterexamples=search.counterexamples,
@@ -306,15 +306,37 @@ def _status(search, figures: dict) -> str:
     return "inconclusive" if figures["undecided_boxes"] else "passed"
 
 
-def _summary(search, figures: dict) -> str:
+TIGHT_CENTRES = 200  # undecided boxes whose centres the summary of a finished, inconclusive proof evaluates
+
+
+def _tight_range(barrier, undecided: np.ndarray, figures: dict) -> tuple[float, float] | None:
+    """The range of c at the centres of the undecided boxes of a proof that ran to its end (``stopped_by`` done).
+
+    Such a proof left only boxes too thin to split further (``certify.search.MIN_REL_WIDTH``): the condition is
+    tight there, c equal to the margin within rounding, which no enclosure can show to hold.  None otherwise.
+    """
+    if figures["stopped_by"] != "done" or not len(undecided):
+        return None
+    centres = 0.5 * (undecided[:TIGHT_CENTRES, 0] + undecided[:TIGHT_CENTRES, 1])
+    c = barrier.evaluate(centres)["c"]
+    return (float(np.min(c)), float(np.max(c))) if np.all(np.isfinite(c)) else None
+
+
+def _summary(search, figures: dict, tight: tuple[float, float] | None = None) -> str:
     margin, level = figures["margin"], figures["level"]
     if search.counterexamples:
         cx = search.counterexamples[0]
         return f"counterexample at x = {np.round(cx.x, 6).tolist()}: h_theta = {cx.h_theta:.3g}, c = {cx.c:.3g} < {margin:g}"
     if figures["undecided_boxes"]:
         share = 100 * figures["undecided_volume"] / figures["state_volume"]
-        return (f"{figures['undecided_boxes']} boxes undecided ({share:.3g}% of X) "
+        text = (f"{figures['undecided_boxes']} boxes undecided ({share:.3g}% of X) "
                 f"after {search.evaluated} boxes ({figures['stopped_by']})")
+        if tight is not None:
+            needs = "c > 0 (strictly, at margin 0)" if margin == 0 else f"c >= {margin:g}"
+            text += (f"; each is too thin to split further, and c at their centres is {tight[0]:.3g} to "
+                     f"{tight[1]:.3g}: the condition is tight there, where the claim needs {needs}, which no "
+                     "interval bound can show")
+        return text
     lb = figures["c_lower_bound"]
     lb_text = f"c >= {lb:.4g}" if lb is not None else "C is empty"
     where = f"on {{h_theta >= {level:g}}}" if level else "on C"

@@ -420,3 +420,33 @@ def test_unknown_split_rule_is_an_input_error():
     with pytest.raises(InputError):
         prove(barrier, split="random")
 
+
+
+def test_a_condition_tight_at_points_of_c_ends_inconclusive_and_says_why():
+    """A car that can stop, in its lane: y' = v sin(psi), psi' = w, (v, w) in [-1, 1]^2, h_theta = h = 1 - y^2.
+
+    c = 2 |y sin(psi)| + (1 - y^2) >= 0 on C, but c = 0 at the walls' points heading along them (y = +-1, psi = 0
+    or pi): the heading has no effect on h there, and no speed moves y.  At margin 0 the claim is c > 0, so the proof
+    runs to its end with only boxes too thin to split around those points, and its summary says the condition is
+    tight there.  Never passed, never refuted.
+    """
+    from pcbf_verify.systems.base import ControlAffineSystem, InputPolytope
+
+    x = ca.SX.sym("x", 2)
+    system = ControlAffineSystem(
+        name="stopping_lane", x=x, f=ca.vertcat(0, 0), g=ca.horzcat(ca.vertcat(ca.sin(x[1]), 0), ca.vertcat(0, 1)),
+        h=1 - x[0] ** 2, state_lo=(-1.25, -np.pi), state_hi=(1.25, np.pi),
+        inputs=InputPolytope.box([-1.0, -1.0], [1.0, 1.0]), state_names=("y", "psi"), input_names=("v", "w"),
+        periodic=(False, True))
+    barrier = NeuralBarrier(system, hidden=(4,))
+    with torch.no_grad():
+        barrier.mlp.layers[-1].weight.zero_()
+        barrier.mlp.layers[-1].bias.zero_()
+    np.testing.assert_allclose(barrier.condition(np.array([[1.0, 0.0], [-1.0, np.pi]])), 0.0, atol=1e-12)
+    res = prove(barrier, margin=0.0, max_boxes=200_000)
+    assert res.status == "inconclusive", res.summary
+    assert res.figures["stopped_by"] == "done" and not res.counterexamples
+    centres = res.artifacts["undecided"].mean(axis=1)
+    assert np.all(np.abs(np.abs(centres[:, 0]) - 1) < 1e-6)  # every box left sits on a wall ...
+    assert np.all(np.abs(np.sin(centres[:, 1])) < 1e-6)  # ... heading along it
+    assert "too thin to split further" in res.summary and "c > 0 (strictly, at margin 0)" in res.summary
