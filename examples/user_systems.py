@@ -7,6 +7,9 @@ must stay in the box |p| <= p_max, |v| <= v_max.  Beside it: the same cart with 
 Van der Pol oscillator (``van_der_pol``), a car keeping its lane (``lane_keeping``, heading periodic, with its
 kernel in closed form) and the same car on a ring road (``ring_road``, 3 states, the same kernel), the last four as a
 new user would try the defaults (docs/training.md, "Systems the catalog does not have", "A smooth barrier can cut C").
+Two more are parts of the Dubins car, for the diagnosis of its 3-D training (docs/training.md, "Which part of the
+Dubins car fails"; ``benchmarks/dubins_walls.py``): its square arena without the disc (``walled_arena``) and the car
+inside a round wall (``round_arena``).
 """
 
 from __future__ import annotations
