@@ -185,6 +185,7 @@ class _LoopRun:
     records: list = field(default_factory=list)
     best: dict | None = None
     checked: dict | None = None  # the weights the last round checked (what the model file holds when none certified)
+    tight: list = field(default_factory=list)  # (round, undecided boxes) of each proof left with thin boxes only
 
     def elapsed(self) -> float:
         return time.perf_counter() - self.start
@@ -293,6 +294,7 @@ def run_loop(
         _grow(run)
     if run.best is None and run.records:
         _diagnose_shrinking(run)
+        _diagnose_tight(run)
     result_barrier = trainer.barrier
     if run.best is not None or run.records:
         result_barrier = load_model(output, system=system).barrier if output.exists() else trainer.barrier
@@ -308,6 +310,8 @@ def _round(run: _LoopRun, index: int) -> bool:
     checked_state = {k: v.detach().clone() for k, v in barrier.mlp.state_dict().items()}
     run.checked = checked_state
     run.best = _kept_best(run.best, record, checked_state)
+    if proof is not None and proof.status == "inconclusive" and proof.figures.get("stopped_by") == "done":
+        run.tight.append((index, int(proof.figures.get("undecided_boxes", 0))))
     if not certified:
         hard = [np.array([c.x for c in found])] if found else []
         if proof is not None and proof.status == "inconclusive":
@@ -378,6 +382,28 @@ def _diagnose_shrinking(run: _LoopRun) -> None:
     trainer.record_event(trainer.step_count, "loop_shrink", fraction, "stopped", message)
     if run.checked is not None:
         _save(run, run.checked)  # the model file records the event beside the network the last round checked
+
+
+def _diagnose_tight(run: _LoopRun) -> None:
+    """A loop that ends uncertified after proofs left with only boxes too thin to split says why, as an event.
+
+    Such a proof ran to its end: the condition is tight at those states of C (c equal to the margin within rounding),
+    and at margin 0 the claim needs c > 0 (docs/certificate.md, "The claim").  A car that can stop, whose C meets
+    S's boundary where the heading has no effect on h_theta, ended every round so (docs/training.md).
+    """
+    if not run.tight:
+        return
+    rounds = sum(r.kind == "round" for r in run.records)
+    last, boxes = run.tight[-1]
+    message = (f"{len(run.tight)} of the {rounds} rounds' proofs ran to their end with only boxes too thin to split "
+               f"(round {last}: {boxes}): the condition is tight at those states of C, c equal to the margin within "
+               "rounding, and at margin 0 the claim needs c > 0; C must leave those states (pcbf-certify's proof "
+               "summary gives c there; docs/certificate.md, 'The claim')")
+    trainer = run.trainer
+    fraction = trainer.history.volume_fraction[-1] if trainer.history.volume_fraction else 0.0
+    trainer.record_event(trainer.step_count, "loop_tight", fraction, "none", message)
+    if run.checked is not None:
+        _save(run, run.checked)
 
 
 def _kept_best(best: dict | None, record: RoundRecord, state: dict) -> dict | None:
