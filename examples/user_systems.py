@@ -265,9 +265,13 @@ def ring_road(speed: float = 1.0, u_max: float = 1.0, half_width: float = 1.0,
     )
 
 
-def _car_checked(speed: float, u_max: float, size: float, margin: float, name: str) -> None:
+def _car(x, speed: float, u_max: float, size: float, margin: float, name: str) -> dict:
+    """The Dubins car's dynamics, inputs and state layout (x, y, theta; theta periodic) for ControlAffineSystem."""
     if not (speed > 0 and u_max > 0 and size > 0 and margin > 0):
         raise ValueError(f"{name} needs positive speed, u_max, size and margin")
+    return {"f": ca.vertcat(speed * ca.cos(x[2]), speed * ca.sin(x[2]), 0), "g": ca.vertcat(0, 0, 1),
+            "inputs": InputPolytope.box([-u_max], [u_max]), "state_names": ("x", "y", "theta"),
+            "input_names": ("u",), "periodic": (False, False, True)}
 
 
 def walled_arena(speed: float = 1.0, u_max: float = 1.0, arena: float = 4.0, margin: float = 0.25,
@@ -278,8 +282,8 @@ def walled_arena(speed: float = 1.0, u_max: float = 1.0, arena: float = 4.0, mar
     A diagnostic of issue 12 (docs/training.md, "Which part of the Dubins car fails"): the four walls alone, whose
     kernel (from ``--kernel hj``) has the lane's ridge along each wall and the corners between them.
     """
-    _car_checked(speed, u_max, arena, margin, "walled_arena")
     x = ca.SX.sym("x", 3)
+    car = _car(x, speed, u_max, arena, margin, "walled_arena")
     h = soft_min(box_constraints(x, [0.0, 0.0], [arena, arena], [0, 1]), sharpness)
 
     def true_safe(z: np.ndarray) -> np.ndarray:
@@ -289,15 +293,10 @@ def walled_arena(speed: float = 1.0, u_max: float = 1.0, arena: float = 4.0, mar
     return ControlAffineSystem(
         name="walled_arena",
         x=x,
-        f=ca.vertcat(speed * ca.cos(x[2]), speed * ca.sin(x[2]), 0),
-        g=ca.vertcat(0, 0, 1),
         h=h,
         state_lo=(-margin, -margin, -np.pi),
         state_hi=(arena + margin, arena + margin, np.pi),
-        inputs=InputPolytope.box([-u_max], [u_max]),
-        state_names=("x", "y", "theta"),
-        input_names=("u",),
-        periodic=(False, False, True),
+        **car,
         params={"speed": float(speed), "u_max": float(u_max), "arena": float(arena), "margin": float(margin),
                 "sharpness": float(sharpness)},
         safe_set=f"0 <= x, y <= {arena:g}",
@@ -315,8 +314,8 @@ def round_arena(speed: float = 1.0, u_max: float = 1.0, radius: float = 2.0,
     centre, so its kernel depends only on the distance to the centre and the heading's angle from the radial
     direction: a 2-D problem like ``lane_keeping`` written in Cartesian states.
     """
-    _car_checked(speed, u_max, radius, margin, "round_arena")
     x = ca.SX.sym("x", 3)
+    car = _car(x, speed, u_max, radius, margin, "round_arena")
     h = (radius**2 - x[0] ** 2 - x[1] ** 2) / radius**2
     reach = radius + margin
 
@@ -327,15 +326,10 @@ def round_arena(speed: float = 1.0, u_max: float = 1.0, radius: float = 2.0,
     return ControlAffineSystem(
         name="round_arena",
         x=x,
-        f=ca.vertcat(speed * ca.cos(x[2]), speed * ca.sin(x[2]), 0),
-        g=ca.vertcat(0, 0, 1),
         h=h,
         state_lo=(-reach, -reach, -np.pi),
         state_hi=(reach, reach, np.pi),
-        inputs=InputPolytope.box([-u_max], [u_max]),
-        state_names=("x", "y", "theta"),
-        input_names=("u",),
-        periodic=(False, False, True),
+        **car,
         params={"speed": float(speed), "u_max": float(u_max), "radius": float(radius), "margin": float(margin)},
         safe_set=f"x^2 + y^2 <= {radius:g}^2",
         true_safe=true_safe,

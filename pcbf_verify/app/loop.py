@@ -30,6 +30,7 @@ from certify.required import prove_required
 from certify.run import Checks
 from learner.sampling import neighbourhood
 from learner.train import TrainConfig, Trainer
+from pcbf_verify.app.loop_events import loop_end_events
 from pcbf_verify.app.progress import make_progress
 from pcbf_verify.checkpoint import load_model, save_model
 from pcbf_verify.errors import InputError
@@ -293,8 +294,13 @@ def run_loop(
     if run.best is not None and not run.out_of_time():
         _grow(run)
     if run.best is None and run.records:
-        _diagnose_shrinking(run)
-        _diagnose_tight(run)
+        events = loop_end_events(run.records, run.tight, run.config.shrink_factor)
+        history = trainer.history
+        for kind, remedy, message in events:
+            trainer.record_event(trainer.step_count, kind, history.volume_fraction[-1] if history.volume_fraction
+                                 else 0.0, remedy, message)
+        if events and run.checked is not None:
+            _save(run, run.checked)  # the model file records the events beside the network the last round checked
     result_barrier = trainer.barrier
     if run.best is not None or run.records:
         result_barrier = load_model(output, system=system).barrier if output.exists() else trainer.barrier
@@ -358,52 +364,6 @@ def _grow(run: _LoopRun) -> None:
         trainer.barrier.mlp.load_state_dict(run.best["state_dict"])
     if not run.out_of_time():
         _grow_by_scaling(run)
-
-
-def _diagnose_shrinking(run: _LoopRun) -> None:
-    """A loop that ends uncertified with C shrinking round after round says so, in the history and on stderr.
-
-    The fine-tunes fix counterexamples by raising c or by moving C's boundary in; when the network
-    cannot raise c there (measured on the Dubins car: 46-87 counterexamples every round, the area of C
-    falling from 39.8 to 23.1 over six rounds), more rounds only shrink C further.
-    """
-    rounds = [r for r in run.records if r.kind == "round"]
-    if len(rounds) < 2 or not rounds[0].area_C > 0 or rounds[-1].area_C >= run.config.shrink_factor * rounds[0].area_C:
-        return
-    first, last = rounds[0], rounds[-1]
-    counts = [r.counterexamples for r in rounds]
-    message = (f"the loop ended uncertified with C shrinking from area {first.area_C:.3g} to {last.area_C:.3g} over "
-               f"{len(rounds)} rounds while {min(counts)}-{max(counts)} counterexamples were found each round: the "
-               "fine-tunes buy feasibility with volume where the network cannot raise c. More rounds will not help; "
-               "try more --iterations or --samples (the training, not the fine-tunes, must find the barrier's shape), "
-               "a larger --hidden, or a smaller --lambda-feas")
-    trainer = run.trainer
-    fraction = trainer.history.volume_fraction[-1] if trainer.history.volume_fraction else 0.0
-    trainer.record_event(trainer.step_count, "loop_shrink", fraction, "stopped", message)
-    if run.checked is not None:
-        _save(run, run.checked)  # the model file records the event beside the network the last round checked
-
-
-def _diagnose_tight(run: _LoopRun) -> None:
-    """A loop that ends uncertified after proofs left with only boxes too thin to split says why, as an event.
-
-    Such a proof ran to its end: the condition is tight at those states of C (c equal to the margin within rounding),
-    and at margin 0 the claim needs c > 0 (docs/certificate.md, "The claim").  A car that can stop, whose C meets
-    S's boundary where the heading has no effect on h_theta, ended every round so (docs/training.md).
-    """
-    if not run.tight:
-        return
-    rounds = sum(r.kind == "round" for r in run.records)
-    last, boxes = run.tight[-1]
-    message = (f"{len(run.tight)} of the {rounds} rounds' proofs ran to their end with only boxes too thin to split "
-               f"(round {last}: {boxes}): the condition is tight at those states of C, c equal to the margin within "
-               "rounding, and at margin 0 the claim needs c > 0; C must leave those states (pcbf-certify's proof "
-               "summary gives c there; docs/certificate.md, 'The claim')")
-    trainer = run.trainer
-    fraction = trainer.history.volume_fraction[-1] if trainer.history.volume_fraction else 0.0
-    trainer.record_event(trainer.step_count, "loop_tight", fraction, "none", message)
-    if run.checked is not None:
-        _save(run, run.checked)
 
 
 def _kept_best(best: dict | None, record: RoundRecord, state: dict) -> dict | None:
