@@ -294,7 +294,7 @@ def run_loop(
     if run.best is not None and not run.out_of_time():
         _grow(run)
     if run.best is None and run.records:
-        events = loop_end_events(run.records, run.tight, run.config.shrink_factor)
+        events = loop_end_events(run.records, run.tight, run.config.shrink_factor, first_round)
         history = trainer.history
         for kind, remedy, message in events:
             trainer.record_event(trainer.step_count, kind, history.volume_fraction[-1] if history.volume_fraction

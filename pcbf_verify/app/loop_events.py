@@ -30,7 +30,8 @@ def shrinking_event(records: list, shrink_factor: float) -> tuple[str, str, str]
 def tight_event(records: list, tight: list) -> tuple[str, str, str] | None:
     """Proofs that ran to their end with only boxes too thin to split: the condition is tight there.
 
-    ``tight`` holds (round, undecided boxes) of each such proof.  The condition is tight at those states of C (c
+    ``tight`` holds (round, undecided boxes) of each such proof, ``records`` the rounds this run of the loop checked
+    (a resumed loop's earlier proofs are not in ``tight``, so neither are its earlier rounds).  The condition is tight at those states of C (c
     equal to the margin within rounding), and at margin 0 the claim needs c > 0 (docs/certificate.md, "The claim").
     A car that can stop, whose C meets S's boundary where the heading has no effect on h_theta, ended every round so
     (docs/training.md).
@@ -46,6 +47,6 @@ def tight_event(records: list, tight: list) -> tuple[str, str, str] | None:
             "summary gives c there; docs/certificate.md, 'The claim')")
 
 
-def loop_end_events(records: list, tight: list, shrink_factor: float) -> list[tuple[str, str, str]]:
-    """The events of an uncertified loop's end, in the order they are recorded."""
-    return [e for e in (shrinking_event(records, shrink_factor), tight_event(records, tight)) if e is not None]
+def loop_end_events(records: list, tight: list, shrink_factor: float, first: int = 0) -> list[tuple[str, str, str]]:
+    """The events of an uncertified loop's end, in the order they are recorded; ``records[first:]`` are this run's."""
+    return [e for e in (shrinking_event(records, shrink_factor), tight_event(records[first:], tight)) if e is not None]
