@@ -336,3 +336,49 @@ def round_arena(speed: float = 1.0, u_max: float = 1.0, radius: float = 2.0,
         safe_box=((-radius, -radius, -np.pi), (radius, radius, np.pi)),
         notes="the Dubins car inside a round wall (docs/training.md)",
     )
+
+
+def _braking_kernel(p: np.ndarray, v: np.ndarray, bound: float, u_max: float) -> np.ndarray:
+    """The double integrator's viability kernel on |p|, |v| <= bound: it can brake at u_max before the wall ahead."""
+    inside = (np.abs(p) <= bound) & (np.abs(v) <= bound)
+    return inside & np.where(v >= 0, p <= bound - v**2 / (2 * u_max), p >= -bound + v**2 / (2 * u_max))
+
+
+def point_mass(u_max: float = 0.5, bound: float = 1.0, sharpness: float = 20.0) -> ControlAffineSystem:
+    """Return a point mass in a square, pushed in x and y: p' = v, v' = u, u in [-u_max, u_max]^2, 4 states.
+
+    S = {|p_x|, |p_y|, |v_x|, |v_y| <= bound}.  The two axes are independent double integrators, so the viability
+    kernel is the product of theirs (in closed form: brake at u_max before the wall ahead), volume the square of the
+    double integrator's area 2 (2 L v* - v*^3 / (6 a)), v* = min(L, 2 sqrt(a L)).  A 4-state system with an exact
+    soundness oracle, the planar quadrotor's position and velocity without its attitude.
+    """
+    if not (u_max > 0 and bound > 0):
+        raise ValueError("point_mass needs positive u_max and bound")
+    x = ca.SX.sym("x", 4)
+    h = soft_min(box_constraints(x, [-bound] * 4, [bound] * 4, [0, 1, 2, 3]), sharpness)
+    v_star = min(bound, 2.0 * np.sqrt(u_max * bound))
+    area = 2.0 * (2.0 * bound * v_star - v_star**3 / (6.0 * u_max))
+
+    def kernel(z: np.ndarray) -> np.ndarray:
+        z = np.atleast_2d(z)
+        return _braking_kernel(z[:, 0], z[:, 2], bound, u_max) & _braking_kernel(z[:, 1], z[:, 3], bound, u_max)
+
+    return ControlAffineSystem(
+        name="point_mass",
+        x=x,
+        f=ca.vertcat(x[2], x[3], 0, 0),
+        g=ca.vertcat(ca.horzcat(0, 0), ca.horzcat(0, 0), ca.horzcat(1, 0), ca.horzcat(0, 1)),
+        h=h,
+        state_lo=(-1.25 * bound,) * 4,  # X: S grown by 25 %, so h < 0 on its faces
+        state_hi=(1.25 * bound,) * 4,
+        inputs=InputPolytope.box([-u_max, -u_max], [u_max, u_max]),
+        state_names=("px", "py", "vx", "vy"),
+        input_names=("ux", "uy"),
+        params={"u_max": float(u_max), "bound": float(bound), "sharpness": float(sharpness)},
+        safe_set=f"|px|, |py|, |vx|, |vy| <= {bound:g}",
+        true_safe=lambda z: np.all(np.abs(np.atleast_2d(z)) <= bound, axis=1),
+        kernel=kernel,
+        kernel_area=float(area**2),
+        kernel_description=f"each axis brakes at {u_max:g} before the wall ahead: p <= L - v^2/(2a) (v >= 0), mirrored",
+        safe_box=((-bound,) * 4, (bound,) * 4),
+    )

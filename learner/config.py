@@ -59,6 +59,7 @@ class TrainConfig:
     # at zero: a random start on such a state's drift is a violation no input can offset (docs/training.md, the ring
     # road: 36 % of its kernel with a random start, 96 % from zero).  Every catalog system has all states relevant.
     zero_unreached: bool = True
+    output_bias: float = 0.0  # a linear output layer's bias at the start: MLP starts near this everywhere
     lr_final_factor: float = 0.1  # the learning rate decays linearly to lr * this over the run
     lambda_feas: float = 10.0
     lambda_vol: float = 1.0
@@ -114,6 +115,8 @@ class TrainConfig:
     def __post_init__(self):
         if self.output not in OUTPUTS:
             raise ValueError(f"output must be one of {OUTPUTS}")
+        if not _finite(self.output_bias):
+            raise ValueError("output_bias must be a finite number")
         if not (_finite(self.output_start) and 0 < self.output_start <= 1):
             raise ValueError("output_start must be a finite number in (0, 1]")
         if self.method not in METHODS:

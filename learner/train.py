@@ -78,7 +78,7 @@ def make_barrier(system: ControlAffineSystem, config: TrainConfig) -> NeuralBarr
         if config.output == "softplus":  # softplus(b) = output_start: MLP starts small and positive everywhere
             barrier.mlp.layers[-1].bias.fill_(math.log(math.expm1(config.output_start)))
         else:
-            barrier.mlp.layers[-1].bias.zero_()
+            barrier.mlp.layers[-1].bias.fill_(config.output_bias)
     return barrier
 
 

@@ -154,6 +154,8 @@ def build_parser():
     p.add_argument("--hard-exit-weight", type=_finite_float, default=d.hard_exit_weight,
                    help="the same at the loop's counterexamples (the hard set)")
     p.add_argument("--init-scale", type=_finite_float, default=d.init_scale, help="first-layer weights x this at initialization")
+    p.add_argument("--output-bias", type=_finite_float, default=d.output_bias,
+                   help="a linear output layer's bias at the start (MLP starts near it everywhere; docs/training.md)")
     p.add_argument("--eps-cap", type=_cap, default=d.eps_cap,
                    help="eps_ub grows at most to this times its first value ('none': unbounded)")
     p.add_argument("--lambda-feas", type=_nonnegative_float, default=d.lambda_feas)
@@ -274,6 +276,7 @@ def _config_from_args(args):
             exit_weight=args.exit_weight,
             hard_exit_weight=args.hard_exit_weight,
             init_scale=args.init_scale,
+            output_bias=args.output_bias,
             eps_cap=args.eps_cap,
             lambda_feas=args.lambda_feas,
             lambda_vol=args.lambda_vol,

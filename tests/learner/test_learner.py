@@ -100,6 +100,26 @@ def test_first_layer_starts_at_zero_on_states_that_never_reach_h_only():
     assert torch.equal(a, b) and torch.all(a != 0)
 
 
+def test_output_bias_starts_the_network_at_that_value_and_only_the_bias_changes():
+    """--output-bias b: the linear output layer's bias starts at b (default 0), so MLP starts near b everywhere and
+    C near {h >= b^2}; every weight is the same draw; a non-finite b is refused."""
+    system = get_system("examples.user_systems:point_mass")
+    torch.manual_seed(0)
+    plain = make_barrier(system, TrainConfig(hidden=(8,)))
+    torch.manual_seed(0)
+    biased = make_barrier(system, TrainConfig(hidden=(8,), output_bias=0.2))
+    assert plain.weights()[-1][1].tolist() == [0.0] and biased.weights()[-1][1].tolist() == [0.2]
+    for (wa, ba), (wb, bb) in zip(plain.weights()[:-1], biased.weights()[:-1]):
+        assert np.array_equal(wa, wb) and np.array_equal(ba, bb)
+    assert np.array_equal(plain.weights()[-1][0], biased.weights()[-1][0])
+    x = torch.as_tensor(system.sample_box(np.random.default_rng(0), 2000))
+    with torch.no_grad():
+        np.testing.assert_allclose((biased.network(x) - plain.network(x)).numpy(), 0.2, atol=1e-12)
+    for bad in (float("nan"), float("inf")):
+        with pytest.raises(ValueError, match="output_bias"):
+            TrainConfig(output_bias=bad)
+
+
 def test_same_seed_same_weights_and_different_seed_differs():
     system = get_system("double_integrator")
     a, _ = train(system, TrainConfig(seed=5, **SMALL))
