@@ -27,10 +27,10 @@ import time
 
 import numpy as np
 
-from benchmarks.machine import machine, machine_line, write_results
+from benchmarks.machine import machine_line, run_named_rows
 from learner.config import TrainConfig
 from learner.train import train
-from pcbf_verify.app.common import ArgumentParser, run_guarded
+from pcbf_verify.app.common import run_guarded
 from pcbf_verify.groundtruth.hj import hj_ground_truth
 from pcbf_verify.systems import get_system
 
@@ -135,19 +135,9 @@ def text_of(rows: list, info: dict) -> str:
 
 
 def main() -> None:
-    p = ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--only", nargs="+", default=None, help="row names to run (default: all)")
-    p.add_argument("--out", default="benchmarks/results")
-    args = p.parse_args()
-    info = machine()
-    rows = []
-    for name, ref, options in ROWS:
-        if args.only and name not in args.only:
-            continue
-        rows.append(run_row(name, ref, options))
-        print(f"{name}: coverage {rows[-1]['coverage']:.3f}, leak {rows[-1]['leak']:.3f}, "
-              f"violating {rows[-1]['violating']:.4f}, {rows[-1]['train_seconds']} s", flush=True)
-    write_results(args.out, "dubins_walls", info, rows, text_of(rows, info))
+    run_named_rows(__doc__, "dubins_walls", ROWS, run_row, text_of,
+                   lambda r: (f"coverage {r['coverage']:.3f}, leak {r['leak']:.3f}, "
+                              f"violating {r['violating']:.4f}, {r['train_seconds']} s"))
 
 
 if __name__ == "__main__":

@@ -64,3 +64,22 @@ def write_results(out: str, stem: str, info: dict, rows: list, text: str) -> Non
     (folder / f"{stem}.json").write_text(json.dumps({"machine": info, "rows": rows}, indent=2))
     (folder / f"{stem}.md").write_text(text)
     print(text)
+
+
+def run_named_rows(doc: str, stem: str, rows: list, run_row, text_of, summary) -> None:
+    """The main of a benchmark of named rows (name, system, options): ``--only NAME ...`` picks rows, ``--out`` the
+    folder; each row's ``run_row(name, system, options)`` is printed by ``summary(row)`` as it ends, then written."""
+    from pcbf_verify.app.common import ArgumentParser
+
+    p = ArgumentParser(description=doc.splitlines()[0])
+    p.add_argument("--only", nargs="+", default=None, help="row names to run (default: all)")
+    p.add_argument("--out", default="benchmarks/results")
+    args = p.parse_args()
+    info = machine()
+    done = []
+    for name, ref, options in rows:
+        if args.only and name not in args.only:
+            continue
+        done.append(run_row(name, ref, options))
+        print(f"{name}: {summary(done[-1])}", flush=True)
+    write_results(args.out, stem, info, done, text_of(done, info))
