@@ -31,6 +31,8 @@ ROWS = [  # (name, system, TrainConfig keywords)
     ("point_mass", POINT_MASS, {}),
     ("point_mass, output bias 0.05", POINT_MASS, {"output_bias": 0.05}),
     ("point_mass, output bias 0.2", POINT_MASS, {"output_bias": 0.2}),
+    # the settings of the restart that the output bias 0.2 row keeps (a dip's second candidate), without the bias
+    ("point_mass, lr 0.003, input homotopy 2", POINT_MASS, {"lr": 0.003, "input_homotopy": 2.0}),
     ("walled_arena", ARENA, {}),
     ("walled_arena, output bias 0.5", ARENA, {"output_bias": 0.5}),
 ]
