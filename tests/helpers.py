@@ -43,19 +43,24 @@ def periodic_pendulum() -> ControlAffineSystem:
     )
 
 
-def braking_stays_safe(system, x0: np.ndarray, u_max: float, dt: float = 5e-3, t_max: float = 20.0) -> np.ndarray:
-    """Simulate u = -u_max sign(rate) with RK4 until every rate has crossed zero; True where S was never left."""
+def braking_stays_safe(system, x0: np.ndarray, u_max: float, dt: float = 5e-3, t_max: float = 20.0,
+                       rates: tuple[int, ...] = (1,)) -> np.ndarray:
+    """Simulate u_i = -u_max sign(rate_i) with RK4 until every rate has crossed zero; True where S was never left.
+
+    ``rates`` are the states that input i brakes (one per input column); a rate that has crossed zero is held at
+    zero with u_i = 0 (|u_i| < u_max) while the others still brake.
+    """
     x = x0.copy()
-    sign = np.where(x[:, 1] >= 0, 1.0, -1.0)
-    alive = np.ones(len(x), dtype=bool)  # still braking
+    cols = list(rates)
+    sign = np.where(x[:, cols] >= 0, 1.0, -1.0)
     safe = system.in_true_safe_set(x)
-    u = (-u_max * sign)[:, None]
-    alive &= safe
+    moving = np.ones_like(sign, dtype=bool)
+    alive = safe.copy()  # still braking inside S
     for _ in range(int(t_max / dt)):
         if not alive.any():
             break
         idx = np.flatnonzero(alive)  # only the points still braking inside S
-        z, uz = x[idx], u[idx]
+        z, uz = x[idx], np.where(moving[idx], -u_max * sign[idx], 0.0)
         k1 = system.dynamics(z, uz)
         k2 = system.dynamics(z + dt / 2 * k1, uz)
         k3 = system.dynamics(z + dt / 2 * k2, uz)
@@ -63,7 +68,12 @@ def braking_stays_safe(system, x0: np.ndarray, u_max: float, dt: float = 5e-3, t
         x[idx] = z + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
         safe[idx] &= system.in_true_safe_set(x[idx])
         # Stopped (rate crossed zero): the state can be held there with |u| < u_max.
-        alive[idx] = safe[idx] & (sign[idx] * x[idx, 1] > 0)
+        stopped = moving[idx] & (sign[idx] * x[idx][:, cols] <= 0)
+        held = x[idx]
+        held[:, cols] = np.where(stopped, 0.0, held[:, cols])
+        x[idx] = held
+        moving[idx] &= ~stopped
+        alive[idx] = safe[idx] & moving[idx].any(axis=1)
     assert not alive.any(), "braking did not stop within t_max"
     return safe
 

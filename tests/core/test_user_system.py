@@ -241,27 +241,6 @@ def test_the_arenas_h_lies_inside_their_safe_set(ref):
     assert system.relevant_states == (0, 1, 2)
 
 
-def _brake_both_axes(system, x0: np.ndarray, u_max: float, dt: float = 2e-3, t_max: float = 10.0) -> np.ndarray:
-    """The point mass braking at full effort on each axis (u = -u_max sign(v)) until both velocities have crossed
-    zero, by RK4 on the system's own dynamics; True where S was never left."""
-    x = x0.copy()
-    sign = np.where(x[:, 2:] >= 0, 1.0, -1.0)
-    safe = system.in_true_safe_set(x)
-    for _ in range(int(t_max / dt)):
-        moving = sign * x[:, 2:] > 0
-        if not (safe & moving.any(axis=1)).any():
-            break
-        u = np.where(moving, -u_max * sign, 0.0)  # a stopped axis is held (|u| = 0 < u_max)
-        k1 = system.dynamics(x, u)
-        k2 = system.dynamics(x + dt / 2 * k1, u)
-        k3 = system.dynamics(x + dt / 2 * k2, u)
-        k4 = system.dynamics(x + dt * k3, u)
-        x = x + dt / 6 * (k1 + 2 * k2 + 2 * k3 + k4)
-        x[:, 2:] = np.where(moving & (sign * x[:, 2:] <= 0), 0.0, x[:, 2:])
-        safe &= system.in_true_safe_set(x)
-    return safe
-
-
 def test_point_mass_kernel_agrees_with_braking_on_each_axis():
     """The 4-state point mass (examples.user_systems:point_mass): its closed-form kernel is where braking at full
     effort on both axes stays in S (braking is each axis's best input, and the axes are independent), away from
@@ -277,7 +256,8 @@ def test_point_mass_kernel_agrees_with_braking_on_each_axis():
         near |= system.kernel(x + step * d) != claimed
     x, claimed = x[~near], claimed[~near]
     assert claimed.sum() > 500 and (~claimed).sum() > 500
-    np.testing.assert_array_equal(_brake_both_axes(system, x, system.params["u_max"]), claimed)
+    simulated = braking_stays_safe(system, x, system.params["u_max"], dt=2e-3, t_max=10.0, rates=(2, 3))
+    np.testing.assert_array_equal(simulated, claimed)
     z = rng.uniform(-1, 1, (400_000, 4))
     assert 16 * system.kernel(z).mean() == pytest.approx(system.kernel_area, rel=0.02)
     ev = system.evaluate(np.array([[0.999, 0.0, 0.5, 0.0]]))  # at the wall px = 1, moving out
